@@ -1,0 +1,67 @@
+//! `pi0`: one command line over the framework. Each subcommand is a thin wrapper over a
+//! library function; see `pi0 help <command>`.
+
+mod info;
+mod parity;
+mod sample;
+
+use clap::{Parser, Subcommand};
+
+/// Train, evaluate and steer the π0 vision-language-action model.
+#[derive(Parser)]
+#[command(name = "pi0", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Recompute a reference dump (fixture folder) and report the error of every tensor.
+    Parity(parity::Args),
+    /// Sample an action chunk for one observation.
+    Sample(sample::Args),
+    /// Print a checkpoint's config, parameter counts per part and key layout.
+    Info(info::Args),
+}
+
+/// Compute backend and device index, shared by the commands that run the model.
+#[derive(clap::Args, Clone, Debug)]
+pub struct BackendArgs {
+    /// flex (CPU, default), ndarray, wgpu or cuda; GPU backends need their cargo feature.
+    #[arg(long, default_value = "flex")]
+    pub backend: String,
+    /// Device index for GPU backends.
+    #[arg(long, default_value_t = 0)]
+    pub device: usize,
+}
+
+impl BackendArgs {
+    /// The selected Burn device.
+    pub fn device(&self) -> anyhow::Result<burn::tensor::Device> {
+        let backend: pi0_model::device::Backend = self.backend.parse()?;
+        Ok(backend.device(self.device)?)
+    }
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Parity(a) => parity::run(a),
+        Command::Sample(a) => sample::run(a),
+        Command::Info(a) => info::run(a),
+    };
+    match result {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
