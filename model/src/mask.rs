@@ -82,7 +82,7 @@ mod tests {
         let p: Vec<i64> = positions_from_pad(pad)
             .into_data()
             .convert::<i64>()
-            .to_vec()
+            .try_into_vec()
             .unwrap();
         assert_eq!(p, [0, 0, 1, 2, 2]);
     }

@@ -123,10 +123,10 @@ pub fn word_level_tokenizer(words: &[&str]) -> Result<Tokenizer, ModelError> {
         .build()
         .map_err(|e| ModelError::Tokenizer(e.to_string()))?;
     let mut tokenizer = Tokenizer::new(model);
-    // Split on spaces (dropped) and keep newlines as their own token.
+    // Split on spaces, which are dropped; a lone newline stays a token of its own.
     let split = Split::new(
-        SplitPattern::Regex(r"\n| ".into()),
-        SplitDelimiterBehavior::Isolated,
+        SplitPattern::String(" ".into()),
+        SplitDelimiterBehavior::Removed,
         false,
     )
     .map_err(|e| ModelError::Tokenizer(e.to_string()))?;
