@@ -43,6 +43,15 @@ fn lerobot_fixture_matches_on_flex() {
     );
 }
 
+/// The deprecated ndarray backend, when compiled in (`--features ndarray`).
+#[cfg(feature = "ndarray")]
+#[test]
+fn lerobot_fixture_matches_on_ndarray() {
+    let device = pi0_model::device::Backend::NdArray.device(0).unwrap();
+    let report = run_parity(&pi0_tests::pi0_tiny_fixture(), &device, 1e-4).unwrap();
+    assert_eq!(report.failed(), 0, "{}", report.render());
+}
+
 #[test]
 fn a_wrong_reference_fails() {
     // The check must be able to fail: a tighter tolerance than f32 rounding fails some rows.

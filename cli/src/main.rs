@@ -1,6 +1,8 @@
 //! `pi0`: one command line over the framework. Each subcommand is a thin wrapper over a
 //! library function; see `pi0 help <command>`.
 
+mod bench;
+mod config;
 mod info;
 mod parity;
 mod sample;
@@ -23,6 +25,10 @@ enum Command {
     Sample(sample::Args),
     /// Print a checkpoint's config, parameter counts per part and key layout.
     Info(info::Args),
+    /// Time sampling and a training step; report peak memory.
+    Bench(bench::Args),
+    /// Print a model preset as TOML (the format of configs/).
+    Config(config::Args),
 }
 
 /// Compute backend and device index, shared by the commands that run the model.
@@ -56,6 +62,8 @@ fn main() {
         Command::Parity(a) => parity::run(a),
         Command::Sample(a) => sample::run(a),
         Command::Info(a) => info::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Config(a) => config::run(a),
     };
     match result {
         Ok(code) => std::process::exit(code),

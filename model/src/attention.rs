@@ -1,4 +1,4 @@
-//! Scaled dot-product attention over Burn's fused `attention` op, with grouped (multi-query)
+//! Scaled dot-product attention over Burn's `attention` op, with grouped (multi-query)
 //! key/value heads and an additive bias.
 
 use burn::tensor::Tensor;
@@ -8,9 +8,12 @@ use burn::tensor::ops::AttentionModuleOptions;
 /// `softmax(q·kᵀ·scale + bias)·v` with `kv_heads` key/value heads shared by groups of query
 /// heads (1 = multi-query attention, as in Gemma-2B).
 ///
+/// The query heads of a group are folded into the query axis (`[B, KV, G·Lq, D]`), so the
+/// keys and values are never copied per head; only the (smaller) bias is repeated.
+///
 /// # Shapes
 /// - `q`: `[B, H, Lq, D]`; `k`, `v`: `[B, KV, Lk, D]` with `H % KV == 0`
-/// - `bias`: `[B, 1, Lq, Lk]`, broadcast over heads
+/// - `bias`: `[B, 1, Lq, Lk]`, shared by all heads
 /// - returns `[B, H, Lq, D]`
 pub fn grouped_attention(
     q: Tensor<4>,
@@ -19,24 +22,23 @@ pub fn grouped_attention(
     bias: Option<Tensor<4>>,
     scale: f64,
 ) -> Tensor<4> {
-    let [b, h, lq, _] = q.dims();
-    let [_, kv, lk, d] = k.dims();
-    let (k, v) = if kv == h {
-        (k, v)
-    } else {
-        let group = h / kv;
-        let widen = |t: Tensor<4>| {
-            t.reshape([b, kv, 1, lk, d])
-                .expand([b, kv, group, lk, d])
-                .reshape([b, h, lk, d])
-        };
-        (widen(k), widen(v))
-    };
-    let bias = bias.map(|m| m.expand([b, h, lq, lk]));
+    let [b, h, lq, d] = q.dims();
+    let [_, kv, lk, _] = k.dims();
+    let group = h / kv;
+    let q = q.reshape([b, kv, group * lq, d]);
+    let bias = bias.map(|m| {
+        if group == 1 && kv == 1 {
+            m
+        } else {
+            m.reshape([b, 1, 1, lq, lk])
+                .expand([b, kv, group, lq, lk])
+                .reshape([b, kv, group * lq, lk])
+        }
+    });
     let options = AttentionModuleOptions {
         scale: Some(scale),
         softcap: None,
         is_causal: false,
     };
-    attention(q, k, v, None, bias, options)
+    attention(q, k, v, None, bias, options).reshape([b, h, lq, d])
 }

@@ -8,9 +8,9 @@
 //! Axis letters in the shape docs: B batch, L tokens, H query heads, KV key/value heads,
 //! D head width, W model width.
 
+use crate::activation::gelu_tanh;
 use burn::module::Module;
 use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
-use burn::tensor::activation::gelu_approximate;
 use burn::tensor::{Device, Int, Tensor};
 
 use crate::attention::grouped_attention;
@@ -45,7 +45,7 @@ pub struct GemmaMlp {
 
 impl GemmaMlp {
     fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let gate = gelu_approximate(self.gate_proj.forward(x.clone()));
+        let gate = gelu_tanh(self.gate_proj.forward(x.clone()));
         self.down_proj.forward(gate * self.up_proj.forward(x))
     }
 }

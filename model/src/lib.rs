@@ -7,6 +7,7 @@
 //! Reading order: [`config`] → [`siglip`], [`gemma`] (with [`norm`], [`rope`], [`mask`]) →
 //! [`pi0`] (the algorithm) → [`checkpoint`] (key layouts) → [`parity`] (reference check).
 
+pub mod activation;
 pub mod attention;
 pub mod checkpoint;
 pub mod config;

@@ -348,7 +348,12 @@ pub fn run_parity(dir: &Path, device: &Device, tolerance: f64) -> Result<ParityR
     c.float("train_u_t", train.u_t.clone())?;
     c.float("train_v_t", train.v_t.clone())?;
     c.float("train_loss_elementwise", train.loss_elementwise.clone())?;
-    c.float("train_loss_mean", train.loss().reshape([0usize; 0]))?;
+    // The reference stores the mean as a scalar (shape []); ours is a one-element tensor.
+    let mean = HostTensor {
+        shape: vec![],
+        ..host_float(train.loss())
+    };
+    c.compare("train_loss_mean", mean)?;
     let per_sample = train
         .loss_elementwise
         .clone()

@@ -4,12 +4,12 @@
 //! encoder blocks with biases and a tanh-GELU MLP, finish with `post_layernorm`; no pooling
 //! head. Reference: Hugging Face `SiglipVisionModel`, openpi `siglip.py`.
 
+use crate::activation::gelu_tanh;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{
     Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig, PaddingConfig2d,
 };
-use burn::tensor::activation::gelu_approximate;
 use burn::tensor::{Device, Int, Tensor};
 
 use crate::attention::grouped_attention;
@@ -137,7 +137,7 @@ impl SiglipAttention {
 impl SiglipLayer {
     fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let x = x.clone() + self.self_attn.forward(self.layer_norm1.forward(x));
-        let h = gelu_approximate(self.mlp.fc1.forward(self.layer_norm2.forward(x.clone())));
+        let h = gelu_tanh(self.mlp.fc1.forward(self.layer_norm2.forward(x.clone())));
         x + self.mlp.fc2.forward(h)
     }
 }

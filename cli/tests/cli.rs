@@ -1,0 +1,89 @@
+//! The `pi0` binary as a user runs it: exit codes, the closing parity line, error messages.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn pi0() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pi0"))
+}
+
+fn shared() -> PathBuf {
+    std::env::var("PI0_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
+}
+
+fn run(cmd: &mut Command) -> (i32, String, String) {
+    let out = cmd.output().expect("pi0 runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn parity_on_the_fixture_exits_zero_with_the_closing_line() {
+    let fixture = shared().join("fixtures/pi0-tiny");
+    let (code, out, err) = run(pi0().args(["parity", "--fixture"]).arg(&fixture));
+    assert_eq!(code, 0, "{out}\n{err}");
+    let last = out.trim_end().lines().last().unwrap();
+    assert!(
+        last.starts_with("parity: ") && last.ends_with(" passed, 0 failed"),
+        "{last}"
+    );
+    // Too tight a tolerance fails, with exit status 1.
+    let (code, out, _) = run(pi0()
+        .args(["parity", "--tolerance", "1e-10", "--fixture"])
+        .arg(&fixture));
+    assert_eq!(code, 1);
+    assert!(!out.trim_end().ends_with(" 0 failed"));
+}
+
+#[test]
+fn sample_prints_a_chunk_of_the_model_shape() {
+    let fixture = shared().join("fixtures/pi0-tiny");
+    let (code, out, err) = run(pi0()
+        .args(["sample", "--checkpoint"])
+        .arg(fixture.join("checkpoint"))
+        .arg("--obs")
+        .arg(fixture.join("inputs.safetensors")));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let chunk = v["actions"].as_array().unwrap();
+    assert_eq!(chunk.len(), 2);
+    assert_eq!(chunk[0].as_array().unwrap().len(), 10);
+    assert_eq!(chunk[0][0].as_array().unwrap().len(), 12);
+
+    let (code, out, err) = run(pi0().args(["sample", "--checkpoint", "builtin:tiny"]));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("\"actions\""));
+}
+
+#[test]
+fn info_reports_layout_and_parameters() {
+    let ckpt = shared().join("fixtures/pi0-tiny/checkpoint");
+    let (code, out, err) = run(pi0().args(["info", "--checkpoint"]).arg(&ckpt));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("layout: lerobot"), "{out}");
+    assert!(out.contains("all 106 model parameters present"), "{out}");
+    // 593 852 in LeRobot's count includes the two lm_heads (98 304 + 49 152).
+    assert!(out.contains("446396"), "{out}");
+}
+
+#[test]
+fn bad_input_is_a_message_not_a_panic() {
+    let (code, _, err) = run(pi0().args(["info", "--checkpoint", "/nonexistent/ckpt"]));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("/nonexistent/ckpt/config.json") && !err.contains("panicked"),
+        "{err}"
+    );
+    let (code, _, err) = run(pi0().args(["sample", "--checkpoint", "builtin:huge"]));
+    assert_eq!(code, 2);
+    assert!(err.contains("unknown model preset `huge`"), "{err}");
+    let (code, _, err) =
+        run(pi0().args(["sample", "--checkpoint", "builtin:tiny", "--backend", "tpu"]));
+    assert_eq!(code, 2);
+    assert!(err.contains("unknown backend `tpu`"), "{err}");
+}
