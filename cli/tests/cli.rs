@@ -87,3 +87,55 @@ fn bad_input_is_a_message_not_a_panic() {
     assert_eq!(code, 2);
     assert!(err.contains("unknown backend `tpu`"), "{err}");
 }
+
+#[test]
+fn sample_from_a_saved_checkpoint_with_prompt_and_png() {
+    use burn::tensor::{DType, Device};
+    let dir = std::env::temp_dir().join(format!("pi0-cli-json-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // Our own checkpoint folder: model.safetensors (openpi layout) + pi0.toml + tokenizer.json.
+    let fixture = shared().join("fixtures/pi0-tiny/checkpoint");
+    let (model, _) = pi0_model::load_pretrained(&fixture, &Device::flex(), DType::F32).unwrap();
+    pi0_model::save_pretrained(&model, &dir, pi0_model::CheckpointLayout::OpenPi).unwrap();
+    pi0_model::tokenizer::word_level_tokenizer(&["pick", "up", "the", "bowl"])
+        .unwrap()
+        .save(dir.join("tokenizer.json"), false)
+        .unwrap();
+    image::RgbImage::from_pixel(64, 48, image::Rgb([200, 30, 30]))
+        .save(dir.join("cam0.png"))
+        .unwrap();
+    std::fs::write(
+        dir.join("obs.json"),
+        r#"{"prompt": "pick up the bowl", "state": [0.1, -0.2, 0.3], "images": ["cam0.png", null]}"#,
+    )
+    .unwrap();
+    let out_path = dir.join("chunk.json");
+    let (code, _, err) = run(pi0()
+        .args(["sample", "--checkpoint"])
+        .arg(&dir)
+        .arg("--obs")
+        .arg(dir.join("obs.json"))
+        .arg("--out")
+        .arg(&out_path));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    assert_eq!(v["actions"][0].as_array().unwrap().len(), 10);
+
+    // A state longer than the model takes is refused with the file named.
+    std::fs::write(
+        dir.join("bad.json"),
+        r#"{"prompt": "x", "state": [0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0], "images": []}"#,
+    )
+    .unwrap();
+    let (code, _, err) = run(pi0()
+        .args(["sample", "--checkpoint"])
+        .arg(&dir)
+        .arg("--obs")
+        .arg(dir.join("bad.json")));
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("bad.json") && err.contains("17 values"),
+        "{err}"
+    );
+}
