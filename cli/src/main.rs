@@ -3,6 +3,7 @@
 
 mod bench;
 mod config;
+mod dataset;
 mod info;
 mod parity;
 mod sample;
@@ -29,6 +30,9 @@ enum Command {
     Bench(bench::Args),
     /// Print a model preset as TOML (the format of configs/).
     Config(config::Args),
+    /// Inspect LeRobot datasets (v2.1, v3.0) and compute their normalisation statistics.
+    #[command(subcommand)]
+    Dataset(dataset::Command),
 }
 
 /// Compute backend and device index, shared by the commands that run the model.
@@ -64,6 +68,7 @@ fn main() {
         Command::Info(a) => info::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Config(a) => config::run(a),
+        Command::Dataset(c) => dataset::run(c),
     };
     match result {
         Ok(code) => std::process::exit(code),
