@@ -121,3 +121,79 @@ fn copy_dir(src: &std::path::Path, dst: &std::path::Path) {
         }
     }
 }
+
+fn v21() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/lerobot-v21-tiny")
+}
+
+#[test]
+fn v21_layout_reads_the_same_episodes_and_statistics() {
+    let a = LeRobotDataset::open(&fixture()).unwrap();
+    let b = LeRobotDataset::open(&v21()).unwrap();
+    assert_eq!(b.version, Version::V21);
+    assert_eq!(b.tasks, a.tasks);
+    assert_eq!(b.num_frames(), a.num_frames());
+    for (x, y) in a.episodes.iter().zip(&b.episodes) {
+        assert_eq!(
+            (x.index, x.length, &x.tasks, x.from_index),
+            (y.index, y.length, &y.tasks, y.from_index)
+        );
+    }
+    assert_eq!(b.data_files().len(), 5, "one file per episode");
+    assert_eq!(compute_stats(&a).unwrap(), compute_stats(&b).unwrap());
+}
+
+#[test]
+fn nan_in_state_names_file_episode_and_column() {
+    use std::sync::Arc;
+
+    use arrow_array::{Array, FixedSizeListArray, Float32Array, RecordBatch};
+    use parquet::arrow::ArrowWriter;
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+    let dir = pi0_tests::temp_dir("nands");
+    copy_dir(&v21(), &dir);
+    let file = dir.join("data/chunk-000/episode_000002.parquet");
+    let reader = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&file).unwrap())
+        .unwrap()
+        .build()
+        .unwrap();
+    let batches: Vec<RecordBatch> = reader.map(|b| b.unwrap()).collect();
+    let schema = batches[0].schema();
+    let col = schema.index_of("observation.state").unwrap();
+    let state = batches[0]
+        .column(col)
+        .as_any()
+        .downcast_ref::<FixedSizeListArray>()
+        .unwrap();
+    let mut values: Vec<f32> = state
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .unwrap()
+        .values()
+        .to_vec();
+    values[3 * 8 + 1] = f32::NAN; // frame 3
+    let field = match schema.field(col).data_type() {
+        arrow_schema::DataType::FixedSizeList(f, _) => f.clone(),
+        other => panic!("{other}"),
+    };
+    let patched = FixedSizeListArray::new(field, 8, Arc::new(Float32Array::from(values)), None);
+    let mut columns = batches[0].columns().to_vec();
+    columns[col] = Arc::new(patched);
+    let batch = RecordBatch::try_new(schema.clone(), columns).unwrap();
+    let mut writer =
+        ArrowWriter::try_new(std::fs::File::create(&file).unwrap(), schema, None).unwrap();
+    writer.write(&batch).unwrap();
+    writer.close().unwrap();
+
+    let ds = LeRobotDataset::open(&dir).unwrap();
+    let err = compute_stats(&ds).unwrap_err().to_string();
+    assert!(
+        err.contains("episode_000002.parquet")
+            && err.contains("episode 2")
+            && err.contains("observation.state")
+            && err.contains("frame 3"),
+        "{err}"
+    );
+}

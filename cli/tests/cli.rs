@@ -139,3 +139,30 @@ fn sample_from_a_saved_checkpoint_with_prompt_and_png() {
         "{err}"
     );
 }
+
+#[test]
+fn dataset_info_and_stats() {
+    let ds = shared().join("fixtures/lerobot-v30-tiny");
+    let (code, out, err) = run(pi0().args(["dataset", "info"]).arg(&ds));
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("version: v3.0")
+            && out.contains("frames: 106")
+            && out.contains("observation.state"),
+        "{out}"
+    );
+    let (code, out, err) = run(pi0().args(["dataset", "stats"]).arg(&ds));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["action"]["count"][0], 106);
+    assert_eq!(
+        v["observation.images.image"]["mean"]
+            .as_array()
+            .unwrap()
+            .len(),
+        3
+    );
+    let (code, _, err) = run(pi0().args(["dataset", "info", "/nonexistent/ds"]));
+    assert_eq!(code, 2);
+    assert!(err.contains("/nonexistent/ds/meta/info.json"), "{err}");
+}
