@@ -7,8 +7,12 @@
 pub mod columns;
 pub mod dataset;
 pub mod error;
+pub mod frames;
 pub mod info;
+pub mod loader;
+pub mod norm;
 pub mod stats;
+pub mod transforms;
 
 pub use dataset::{Episode, LeRobotDataset, Version};
 pub use error::DataError;
