@@ -21,6 +21,26 @@ pub enum Command {
         #[arg(long)]
         write: bool,
     },
+    /// Frames per second of the training loader (decode, resize to the model side, chunking).
+    Bench {
+        /// Dataset root.
+        dir: PathBuf,
+        /// Samples per batch.
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// Timed batches.
+        #[arg(long, default_value_t = 20)]
+        steps: u64,
+        /// Decode threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Model image side.
+        #[arg(long, default_value_t = 224)]
+        image_size: u32,
+        /// Apply the training augmentations.
+        #[arg(long)]
+        augment: bool,
+    },
 }
 
 /// Runs a dataset subcommand.
@@ -52,6 +72,69 @@ pub fn run(cmd: Command) -> anyhow::Result<i32> {
                 eprintln!("wrote {}", path.display());
             }
         }
+        Command::Bench {
+            dir,
+            batch,
+            steps,
+            threads,
+            image_size,
+            augment,
+        } => bench(&dir, batch, steps, threads, image_size, augment)?,
     }
     Ok(0)
+}
+
+fn bench(
+    dir: &std::path::Path,
+    batch: usize,
+    steps: u64,
+    threads: usize,
+    image_size: u32,
+    augment: bool,
+) -> anyhow::Result<()> {
+    use pi0_data::frames::{FeatureMapping, FrameStore};
+    use pi0_data::loader::{Loader, LoaderConfig};
+    use pi0_data::transforms::Augment;
+    let start = std::time::Instant::now();
+    let ds = LeRobotDataset::open(dir)?;
+    let mut mapping = FeatureMapping::libero();
+    mapping
+        .cameras
+        .retain(|c| c.as_ref().is_none_or(|k| ds.info.features.contains_key(k)));
+    let store = std::sync::Arc::new(FrameStore::load(&ds, &mapping)?);
+    let load_s = start.elapsed().as_secs_f64();
+    let aug = |crop_rotate| {
+        augment.then_some(Augment {
+            crop_rotate,
+            color: true,
+        })
+    };
+    let config = LoaderConfig {
+        batch_size: batch,
+        seed: 0,
+        horizon: 50,
+        image_size,
+        state_dim: 32,
+        action_dim: 32,
+        threads,
+        prefetch: 2,
+        augment: (0..mapping.cameras.len()).map(|i| aug(i == 0)).collect(),
+        delta_action_dims: None,
+        normalization: None,
+    };
+    let loader = std::sync::Arc::new(Loader::new(store, config)?);
+    let stream = loader.stream(0);
+    stream.recv()??; // warm-up batch
+    let t = std::time::Instant::now();
+    for _ in 0..steps {
+        stream.recv()??;
+    }
+    let secs = t.elapsed().as_secs_f64();
+    let fps = (steps as usize * batch) as f64 / secs;
+    println!(
+        "{}",
+        serde_json::json!({"impl": "pi0-data", "frames_per_s": fps, "batch": batch, "steps": steps, "threads": threads,
+            "image_size": image_size, "augment": augment, "store_load_s": load_s, "cameras": mapping.cameras.len()})
+    );
+    Ok(())
 }

@@ -13,6 +13,7 @@ pub mod loader;
 pub mod norm;
 pub mod stats;
 pub mod transforms;
+pub mod writer;
 
 pub use dataset::{Episode, LeRobotDataset, Version};
 pub use error::DataError;

@@ -1,0 +1,89 @@
+//! The v3.0 writer: the LeRobot fixture's frames written back out read identically, with the
+//! same statistics; bad episodes are refused and nothing is left behind.
+
+use pi0_data::LeRobotDataset;
+use pi0_data::frames::{FeatureMapping, FrameStore};
+use pi0_data::stats::compute_stats;
+use pi0_data::writer::{DatasetSpec, NewEpisode, NewFrame, write_v30};
+
+fn fixture_episodes() -> (LeRobotDataset, FrameStore, Vec<NewEpisode>) {
+    let ds =
+        LeRobotDataset::open(&pi0_tests::shared_dir().join("fixtures/lerobot-v30-tiny")).unwrap();
+    let mut mapping = FeatureMapping::libero();
+    mapping.cameras.truncate(2);
+    let store = FrameStore::load(&ds, &mapping).unwrap();
+    let episodes = ds
+        .episodes
+        .iter()
+        .map(|ep| NewEpisode {
+            task: ep.tasks[0].clone(),
+            frames: (ep.from_index..ep.from_index + ep.length)
+                .map(|f| NewFrame {
+                    images: store
+                        .images
+                        .iter()
+                        .map(|imgs| imgs.as_ref().unwrap()[f].clone())
+                        .collect(),
+                    state: store.state(f).to_vec(),
+                    action: store.actions[f * 7..(f + 1) * 7].to_vec(),
+                })
+                .collect(),
+        })
+        .collect();
+    (ds, store, episodes)
+}
+
+#[test]
+fn written_dataset_reads_back_identically() {
+    let (ds, store, episodes) = fixture_episodes();
+    let out = pi0_tests::temp_dir("writer").join("copy");
+    write_v30(&out, &DatasetSpec::libero(32), &episodes).unwrap();
+    let back = LeRobotDataset::open(&out).unwrap();
+    assert_eq!(back.tasks, ds.tasks);
+    assert_eq!(
+        back.info.features.keys().collect::<Vec<_>>(),
+        ds.info.features.keys().collect::<Vec<_>>()
+    );
+    for (a, b) in ds.episodes.iter().zip(&back.episodes) {
+        assert_eq!(
+            (a.index, a.length, &a.tasks, a.from_index),
+            (b.index, b.length, &b.tasks, b.from_index)
+        );
+    }
+    let mut mapping = FeatureMapping::libero();
+    mapping.cameras.truncate(2);
+    let again = FrameStore::load(&back, &mapping).unwrap();
+    assert_eq!(
+        (
+            again.state.clone(),
+            again.actions.clone(),
+            again.task.clone()
+        ),
+        (store.state, store.actions, store.task)
+    );
+    assert_eq!(again.images, store.images);
+    assert_eq!(compute_stats(&back).unwrap(), compute_stats(&ds).unwrap());
+    assert!(out.join("meta/stats.json").exists());
+    // Writing over an existing dataset is refused.
+    assert!(
+        write_v30(&out, &DatasetSpec::libero(32), &episodes)
+            .unwrap_err()
+            .to_string()
+            .contains("already exists")
+    );
+}
+
+#[test]
+fn bad_episodes_are_refused_and_leave_nothing() {
+    let (_, _, mut episodes) = fixture_episodes();
+    episodes[1].frames[3].action[2] = f32::NAN;
+    let out = pi0_tests::temp_dir("writer-bad").join("copy");
+    let err = write_v30(&out, &DatasetSpec::libero(32), &episodes)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("episode 1, frame 3") && err.contains("NaN"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
