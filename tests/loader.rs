@@ -42,6 +42,7 @@ fn config(batch: usize, threads: usize) -> LoaderConfig {
             }),
         ],
         delta_action_dims: None,
+        rotate_180: false,
         normalization: None,
     }
 }
@@ -143,4 +144,40 @@ fn mismatched_inputs_are_refused_before_any_batch() {
     cfg.action_dim = 6;
     let err = Loader::new(store, cfg).unwrap_err().to_string();
     assert!(err.contains("exceed"), "{err}");
+}
+
+#[test]
+fn delta_actions_and_rotation() {
+    let store = Arc::new(FrameStore::load(&dataset(), &two_cameras()).unwrap());
+    let plain = Loader::new(store.clone(), config(4, 1))
+        .unwrap()
+        .load_batch(2)
+        .unwrap();
+    let mut cfg = config(4, 1);
+    cfg.delta_action_dims = Some(6);
+    let delta = Loader::new(store.clone(), cfg)
+        .unwrap()
+        .load_batch(2)
+        .unwrap();
+    let f = plain.frames[0];
+    for j in 0..8 {
+        let want = if j < 6 {
+            plain.actions[j] - store.state(f)[j]
+        } else {
+            plain.actions[j]
+        };
+        assert!((delta.actions[j] - want).abs() < 1e-6, "dim {j}");
+    }
+    let mut cfg = config(4, 1);
+    cfg.augment = vec![None, None];
+    let upright = Loader::new(store.clone(), cfg.clone())
+        .unwrap()
+        .load_batch(0)
+        .unwrap();
+    cfg.rotate_180 = true;
+    let rotated = Loader::new(store, cfg).unwrap().load_batch(0).unwrap();
+    let px = 32 * 32;
+    // Pixel (0, 0) of channel 0 becomes pixel (31, 31).
+    assert_eq!(rotated.images[0][px - 1], upright.images[0][0]);
+    let _ = pi0_data::loader::LoaderConfig::pi0_libero(32, 0, true);
 }

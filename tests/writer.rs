@@ -87,3 +87,25 @@ fn bad_episodes_are_refused_and_leave_nothing() {
     );
     assert!(!out.exists());
 }
+
+#[test]
+fn v21_converts_to_v30_with_the_same_frames() {
+    let v21 = LeRobotDataset::open(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/lerobot-v21-tiny"),
+    )
+    .unwrap();
+    let out = pi0_tests::temp_dir("convert").join("v30");
+    pi0_data::writer::convert_to_v30(&v21, &out).unwrap();
+    let (_, store, _) = fixture_episodes();
+    let back = LeRobotDataset::open(&out).unwrap();
+    assert_eq!(back.version, pi0_data::Version::V30);
+    let mut mapping = FeatureMapping::libero();
+    mapping.cameras.truncate(2);
+    let again = FrameStore::load(&back, &mapping).unwrap();
+    assert_eq!(
+        (again.state, again.actions, again.task, again.images),
+        (store.state, store.actions, store.task, store.images)
+    );
+    assert_eq!(back.info.fps, 10.0);
+    assert_eq!(back.info.extra["robot_type"], "panda");
+}

@@ -21,6 +21,13 @@ pub enum Command {
         #[arg(long)]
         write: bool,
     },
+    /// Rewrite a v2.1 (or v3.0) dataset as v3.0: images, state, actions, tasks.
+    Convert {
+        /// Source dataset root.
+        src: PathBuf,
+        /// New dataset root (must not exist).
+        dst: PathBuf,
+    },
     /// Frames per second of the training loader (decode, resize to the model side, chunking).
     Bench {
         /// Dataset root.
@@ -72,6 +79,16 @@ pub fn run(cmd: Command) -> anyhow::Result<i32> {
                 eprintln!("wrote {}", path.display());
             }
         }
+        Command::Convert { src, dst } => {
+            let ds = LeRobotDataset::open(&src)?;
+            pi0_data::writer::convert_to_v30(&ds, &dst)?;
+            eprintln!(
+                "wrote {} ({} episodes, {} frames, v3.0)",
+                dst.display(),
+                ds.episodes.len(),
+                ds.num_frames()
+            );
+        }
         Command::Bench {
             dir,
             batch,
@@ -120,6 +137,7 @@ fn bench(
         prefetch: 2,
         augment: (0..mapping.cameras.len()).map(|i| aug(i == 0)).collect(),
         delta_action_dims: None,
+        rotate_180: false,
         normalization: None,
     };
     let loader = std::sync::Arc::new(Loader::new(store, config)?);

@@ -56,8 +56,43 @@ pub struct LoaderConfig {
     pub augment: Vec<Option<Augment>>,
     /// `actions[:d] -= state[:d]` (openpi's delta actions for LIBERO dims 0–5).
     pub delta_action_dims: Option<usize>,
+    /// Rotate every image by 180° (`img[::-1, ::-1]`), for data recorded upside down
+    /// relative to what the model is trained on.
+    pub rotate_180: bool,
     /// Normalisation, if any.
     pub normalization: Option<Normalization>,
+}
+
+impl LoaderConfig {
+    /// openpi's `pi0_libero` data settings for the three camera slots (agent view, wrist,
+    /// missing): crop + rotation + colour jitter on the agent view, colour jitter on the
+    /// wrist, 50-step chunks at 224 px, padded to 32; delta actions on dims 0–5 when `delta`.
+    pub fn pi0_libero(batch_size: usize, seed: u64, delta: bool) -> Self {
+        Self {
+            batch_size,
+            seed,
+            horizon: 50,
+            image_size: 224,
+            state_dim: 32,
+            action_dim: 32,
+            threads: 2,
+            prefetch: 2,
+            augment: vec![
+                Some(Augment {
+                    crop_rotate: true,
+                    color: true,
+                }),
+                Some(Augment {
+                    crop_rotate: false,
+                    color: true,
+                }),
+                None,
+            ],
+            delta_action_dims: delta.then_some(6),
+            rotate_180: false,
+            normalization: None,
+        }
+    }
 }
 
 /// One batch on the host, in the model's layout.
@@ -231,7 +266,11 @@ impl Loader {
                             column: format!("camera slot {cam}"),
                             message: format!("frame {frame}: undecodable image: {e}"),
                         })?;
-                    prepare_image(&img.to_rgb8(), c.image_size, c.augment[cam], &mut rng)
+                    let mut rgb = img.to_rgb8();
+                    if c.rotate_180 {
+                        image::imageops::rotate180_in_place(&mut rgb);
+                    }
+                    prepare_image(&rgb, c.image_size, c.augment[cam], &mut rng)
                 }
                 None => vec![-1.0; 3 * side * side],
             });

@@ -393,3 +393,78 @@ fn write_into(dir: &Path, spec: &DatasetSpec, episodes: &[NewEpisode]) -> Result
     )
     .map_err(|e| DataError::io(&stats_path, e))
 }
+
+/// Rewrites a dataset (v2.1 or v3.0) as v3.0 at `out`: its image features, its state
+/// (`observation.state` or `state`) and its actions (`action` or `actions`), with tasks,
+/// fps and robot type. Other columns are not carried over.
+pub fn convert_to_v30(src: &LeRobotDataset, out: &Path) -> Result<(), DataError> {
+    use crate::frames::{FeatureMapping, FrameStore};
+    let info = &src.info;
+    let find = |names: &[&str]| {
+        names
+            .iter()
+            .find(|n| info.features.contains_key(**n))
+            .map(|n| n.to_string())
+    };
+    let missing = |what: &str| {
+        DataError::meta(
+            src.root.join("meta/info.json"),
+            format!("no {what} feature to convert"),
+        )
+    };
+    let state = find(&["observation.state", "state"]).ok_or_else(|| missing("state"))?;
+    let action = find(&["action", "actions"]).ok_or_else(|| missing("action"))?;
+    let image_keys: Vec<String> = info
+        .features
+        .iter()
+        .filter(|(_, f)| f.is_image())
+        .map(|(k, _)| k.clone())
+        .collect();
+    let shape = image_keys
+        .first()
+        .map(|k| info.features[k].shape.clone())
+        .unwrap_or_else(|| vec![0, 0, 3]);
+    let mapping = FeatureMapping {
+        cameras: image_keys.iter().cloned().map(Some).collect(),
+        state: state.clone(),
+        actions: action.clone(),
+    };
+    let store = FrameStore::load(src, &mapping)?;
+    let episodes: Vec<NewEpisode> = src
+        .episodes
+        .iter()
+        .map(|ep| NewEpisode {
+            task: ep.tasks.first().cloned().unwrap_or_default(),
+            frames: (ep.from_index..ep.from_index + ep.length)
+                .map(|f| NewFrame {
+                    images: store
+                        .images
+                        .iter()
+                        .map(|imgs| imgs.as_ref().expect("mapped")[f].clone())
+                        .collect(),
+                    state: store.state(f).to_vec(),
+                    action: store.actions[f * store.action_dim..(f + 1) * store.action_dim]
+                        .to_vec(),
+                })
+                .collect(),
+        })
+        .collect();
+    let spec = DatasetSpec {
+        fps: info.fps,
+        robot_type: info
+            .extra
+            .get("robot_type")
+            .and_then(|v| v.as_str())
+            .unwrap_or("unknown")
+            .to_string(),
+        image_keys,
+        image_shape: [
+            shape[0],
+            shape.get(1).copied().unwrap_or(0),
+            shape.get(2).copied().unwrap_or(3),
+        ],
+        state: (state, store.state_dim),
+        action: (action, store.action_dim),
+    };
+    write_v30(out, &spec, &episodes)
+}
