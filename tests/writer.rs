@@ -109,3 +109,38 @@ fn v21_converts_to_v30_with_the_same_frames() {
     assert_eq!(back.info.fps, 10.0);
     assert_eq!(back.info.extra["robot_type"], "panda");
 }
+
+#[test]
+fn v21_writer_round_trips() {
+    let (ds, store, episodes) = fixture_episodes();
+    let out = pi0_tests::temp_dir("writer21").join("v21");
+    pi0_data::writer::write_v21(&out, &DatasetSpec::libero(32), &episodes).unwrap();
+    let back = LeRobotDataset::open(&out).unwrap();
+    assert_eq!(back.version, pi0_data::Version::V21);
+    assert_eq!(back.data_files().len(), 5);
+    let mut mapping = FeatureMapping::libero();
+    mapping.cameras.truncate(2);
+    let again = FrameStore::load(&back, &mapping).unwrap();
+    assert_eq!(
+        (again.state, again.actions, again.task, again.images),
+        (store.state, store.actions, store.task, store.images)
+    );
+    assert_eq!(compute_stats(&back).unwrap(), compute_stats(&ds).unwrap());
+    let lines = std::fs::read_to_string(out.join("meta/episodes_stats.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 5);
+}
+
+#[test]
+fn undecodable_images_are_named() {
+    let (_, _, mut episodes) = fixture_episodes();
+    episodes[2].frames[0].images[1] = b"not a png".to_vec();
+    let out = pi0_tests::temp_dir("writer-img").join("copy");
+    let err = write_v30(&out, &DatasetSpec::libero(32), &episodes)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("episode 2") && err.contains("wrist_image") && err.contains("undecodable"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}

@@ -189,10 +189,11 @@ pub fn image_sample_indices(len: usize) -> Vec<usize> {
         .collect()
 }
 
-/// Computes the statistics of every numeric and image feature, keyed by feature name.
-pub fn compute_stats(
-    ds: &LeRobotDataset,
-) -> Result<BTreeMap<String, (FeatureStats, bool)>, DataError> {
+/// Statistics of one feature and whether it is an image feature.
+pub type StatsMap = BTreeMap<String, (FeatureStats, bool)>;
+
+/// The statistics of every numeric and image feature of every episode, in episode order.
+pub fn episode_stats(ds: &LeRobotDataset) -> Result<Vec<StatsMap>, DataError> {
     let numeric: Vec<&str> = ds
         .info
         .features
@@ -200,25 +201,21 @@ pub fn compute_stats(
         .filter(|(_, f)| f.is_numeric())
         .map(|(k, _)| k.as_str())
         .collect();
-    let mut per_episode: BTreeMap<String, Vec<FeatureStats>> = BTreeMap::new();
-    ds.for_each_episode(&numeric, |_, cols| {
+    let mut out: Vec<StatsMap> = vec![StatsMap::new(); ds.episodes.len()];
+    ds.for_each_episode(&numeric, |ep, cols| {
         for (name, (width, values)) in cols {
-            per_episode
-                .entry(name.clone())
-                .or_default()
-                .push(FeatureStats::of_samples(values, *width));
+            out[ep.index as usize].insert(
+                name.clone(),
+                (FeatureStats::of_samples(values, *width), false),
+            );
         }
         Ok(())
     })?;
-    let mut out: BTreeMap<String, (FeatureStats, bool)> = per_episode
-        .into_iter()
-        .map(|(k, parts)| (k, (FeatureStats::aggregate(&parts), false)))
-        .collect();
     for (name, _) in ds.info.features.iter().filter(|(_, f)| f.is_image()) {
-        let mut parts = Vec::new();
         ds.for_each_episode_images(name, |ep, images| {
             let mut pixels = Vec::new();
-            for idx in image_sample_indices(images.len()) {
+            let sampled = image_sample_indices(images.len());
+            for &idx in &sampled {
                 let img = image::load_from_memory(&images[idx]).map_err(|e| DataError::Value {
                     path: ep.data_file.clone(),
                     episode: ep.index,
@@ -245,19 +242,40 @@ pub fn compute_stats(
                 }
             }
             let mut s = FeatureStats::of_samples(&pixels, 3);
-            s.count = image_sample_indices(images.len()).len();
-            parts.push(s);
+            s.count = sampled.len();
+            out[ep.index as usize].insert(name.clone(), (s, true));
             Ok(())
         })?;
-        if !parts.is_empty() {
-            out.insert(name.clone(), (FeatureStats::aggregate(&parts), true));
-        }
     }
     Ok(out)
 }
 
+/// Computes the statistics of every numeric and image feature over the dataset, keyed by
+/// feature name: per episode, then aggregated.
+pub fn compute_stats(ds: &LeRobotDataset) -> Result<StatsMap, DataError> {
+    Ok(aggregate_episodes(&episode_stats(ds)?))
+}
+
+/// Aggregates per-episode statistics (LeRobot's `aggregate_stats`).
+pub fn aggregate_episodes(per_episode: &[StatsMap]) -> StatsMap {
+    let mut parts: BTreeMap<String, (Vec<FeatureStats>, bool)> = BTreeMap::new();
+    for ep in per_episode {
+        for (name, (s, image)) in ep {
+            parts
+                .entry(name.clone())
+                .or_insert_with(|| (Vec::new(), *image))
+                .0
+                .push(s.clone());
+        }
+    }
+    parts
+        .into_iter()
+        .map(|(k, (p, image))| (k, (FeatureStats::aggregate(&p), image)))
+        .collect()
+}
+
 /// The whole `stats.json` object.
-pub fn stats_to_json(stats: &BTreeMap<String, (FeatureStats, bool)>) -> Value {
+pub fn stats_to_json(stats: &StatsMap) -> Value {
     Value::Object(
         stats
             .iter()

@@ -19,7 +19,7 @@ use serde_json::json;
 
 use crate::dataset::LeRobotDataset;
 use crate::error::DataError;
-use crate::stats::{compute_stats, stats_to_json};
+use crate::stats::{aggregate_episodes, compute_stats, episode_stats, stats_to_json};
 
 /// One frame: encoded images (PNG or JPEG bytes, one per image key), state and action.
 #[derive(Debug, Clone, PartialEq)]
@@ -168,40 +168,35 @@ pub fn write_v30(
     episodes: &[NewEpisode],
 ) -> Result<(), DataError> {
     check(spec, episodes)?;
-    if root.exists() {
-        return Err(DataError::meta(root, "already exists; choose a new folder"));
-    }
-    let tmp = root.with_file_name(format!(
-        ".{}.tmp-{}",
-        root.file_name()
-            .map(|n| n.to_string_lossy())
-            .unwrap_or_default(),
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&tmp);
-    let result = write_into(&tmp, spec, episodes)
-        .and_then(|_| std::fs::rename(&tmp, root).map_err(|e| DataError::io(root, e)));
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result
+    atomically(root, |dir| write_into(dir, spec, episodes))
 }
 
-fn write_into(dir: &Path, spec: &DatasetSpec, episodes: &[NewEpisode]) -> Result<(), DataError> {
-    // Tasks in order of first appearance.
+/// Task strings in order of first appearance.
+fn task_list(episodes: &[NewEpisode]) -> Vec<String> {
     let mut tasks: Vec<String> = Vec::new();
     for ep in episodes {
         if !tasks.contains(&ep.task) {
             tasks.push(ep.task.clone());
         }
     }
-    let task_of = |t: &str| tasks.iter().position(|x| x == t).expect("collected above") as i64;
+    tasks
+}
+
+/// The frame table of `episodes`, whose first episode has index `first_episode` and whose
+/// first frame has global index `first_index`.
+fn frames_batch(
+    spec: &DatasetSpec,
+    episodes: &[NewEpisode],
+    tasks: &[String],
+    first_episode: usize,
+    first_index: usize,
+) -> Result<RecordBatch, DataError> {
+    let task_of = |t: &str| tasks.iter().position(|x| x == t).expect("task listed") as i64;
     let frames: Vec<(usize, usize, &NewFrame)> = episodes
         .iter()
         .enumerate()
         .flat_map(|(e, ep)| ep.frames.iter().enumerate().map(move |(f, fr)| (e, f, fr)))
         .collect();
-
     let mut fields = Vec::new();
     let mut columns: Vec<ArrayRef> = Vec::new();
     let mut hf_features = serde_json::Map::new();
@@ -211,25 +206,25 @@ fn write_into(dir: &Path, spec: &DatasetSpec, episodes: &[NewEpisode]) -> Result
         columns.push(col);
         hf_features.insert(key.clone(), json!({"_type": "Image"}));
     }
+    let states = frames
+        .iter()
+        .map(|(_, _, f)| f.state.clone())
+        .collect::<Vec<_>>();
+    let actions = frames
+        .iter()
+        .map(|(_, _, f)| f.action.clone())
+        .collect::<Vec<_>>();
     for (key, width, rows) in [
-        (
-            &spec.state.0,
-            spec.state.1,
-            frames
-                .iter()
-                .map(|(_, _, f)| f.state.clone())
-                .collect::<Vec<_>>(),
-        ),
-        (
-            &spec.action.0,
-            spec.action.1,
-            frames.iter().map(|(_, _, f)| f.action.clone()).collect(),
-        ),
+        (&spec.state.0, spec.state.1, states),
+        (&spec.action.0, spec.action.1, actions),
     ] {
         let col = vectors(rows.into_iter(), width);
         fields.push(Field::new(key, col.data_type().clone(), true));
         columns.push(col);
-        hf_features.insert(key.clone(), json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": width, "_type": "List"}));
+        hf_features.insert(
+            key.clone(),
+            json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": width, "_type": "List"}),
+        );
     }
     let timestamps: Vec<f32> = frames
         .iter()
@@ -248,9 +243,17 @@ fn write_into(dir: &Path, spec: &DatasetSpec, episodes: &[NewEpisode]) -> Result
         ),
         (
             "episode_index",
-            frames.iter().map(|(e, _, _)| *e as i64).collect(),
+            frames
+                .iter()
+                .map(|(e, _, _)| (first_episode + *e) as i64)
+                .collect(),
         ),
-        ("index", (0..frames.len() as i64).collect()),
+        (
+            "index",
+            (0..frames.len())
+                .map(|i| (first_index + i) as i64)
+                .collect(),
+        ),
         (
             "task_index",
             frames
@@ -270,9 +273,79 @@ fn write_into(dir: &Path, spec: &DatasetSpec, episodes: &[NewEpisode]) -> Result
         json!({"info": {"features": hf_features}}).to_string(),
     );
     let schema = Arc::new(Schema::new(fields).with_metadata(metadata));
-    let batch = RecordBatch::try_new(schema, columns)
-        .map_err(|e| DataError::Unsupported(format!("building frames: {e}")))?;
-    write_parquet(&dir.join("data/chunk-000/file-000.parquet"), batch)?;
+    RecordBatch::try_new(schema, columns)
+        .map_err(|e| DataError::Unsupported(format!("building frames: {e}")))
+}
+
+/// `meta/info.json` for `version` with `data_path`, plus `extra` fields.
+fn write_info(
+    dir: &Path,
+    spec: &DatasetSpec,
+    episodes: &[NewEpisode],
+    tasks: usize,
+    version: &str,
+    data_path: &str,
+    extra: serde_json::Value,
+) -> Result<(), DataError> {
+    let mut features = BTreeMap::new();
+    for key in &spec.image_keys {
+        features.insert(key.clone(), json!({"dtype": "image", "shape": spec.image_shape, "names": ["height", "width", "channel"]}));
+    }
+    features.insert(
+        spec.state.0.clone(),
+        json!({"dtype": "float32", "shape": [spec.state.1], "names": null}),
+    );
+    features.insert(
+        spec.action.0.clone(),
+        json!({"dtype": "float32", "shape": [spec.action.1], "names": null}),
+    );
+    features.insert(
+        "timestamp".into(),
+        json!({"dtype": "float32", "shape": [1], "names": null}),
+    );
+    for k in ["frame_index", "episode_index", "index", "task_index"] {
+        features.insert(
+            k.into(),
+            json!({"dtype": "int64", "shape": [1], "names": null}),
+        );
+    }
+    let mut info = json!({
+        "codebase_version": version,
+        "robot_type": spec.robot_type,
+        "total_episodes": episodes.len(),
+        "total_frames": episodes.iter().map(|e| e.frames.len()).sum::<usize>(),
+        "total_tasks": tasks,
+        "chunks_size": 1000,
+        "fps": spec.fps,
+        "splits": {"train": format!("0:{}", episodes.len())},
+        "data_path": data_path,
+        "video_path": null,
+        "features": features,
+    });
+    if let (Some(info), Some(extra)) = (info.as_object_mut(), extra.as_object()) {
+        info.extend(extra.clone());
+    }
+    write_json(&dir.join("meta/info.json"), &info)
+}
+
+fn write_json(path: &Path, v: &serde_json::Value) -> Result<(), DataError> {
+    std::fs::create_dir_all(path.parent().expect("has a parent"))
+        .map_err(|e| DataError::io(path, e))?;
+    std::fs::write(path, serde_json::to_string_pretty(v).expect("json"))
+        .map_err(|e| DataError::io(path, e))
+}
+
+fn write_stats(dir: &Path) -> Result<(), DataError> {
+    let stats = stats_to_json(&compute_stats(&LeRobotDataset::open(dir)?)?);
+    write_json(&dir.join("meta/stats.json"), &stats)
+}
+
+fn write_into(dir: &Path, spec: &DatasetSpec, episodes: &[NewEpisode]) -> Result<(), DataError> {
+    let tasks = task_list(episodes);
+    write_parquet(
+        &dir.join("data/chunk-000/file-000.parquet"),
+        frames_batch(spec, episodes, &tasks, 0, 0)?,
+    )?;
 
     // Episode metadata.
     let mut from = 0i64;
@@ -341,57 +414,100 @@ fn write_into(dir: &Path, spec: &DatasetSpec, episodes: &[NewEpisode]) -> Result
     .map_err(|e| DataError::Unsupported(format!("building tasks: {e}")))?;
     write_parquet(&dir.join("meta/tasks.parquet"), batch)?;
 
-    // info.json, then the statistics of what was written.
-    let mut features = BTreeMap::new();
-    for key in &spec.image_keys {
-        features.insert(key.clone(), json!({"dtype": "image", "shape": spec.image_shape, "names": ["height", "width", "channel"]}));
+    write_info(
+        dir,
+        spec,
+        episodes,
+        tasks.len(),
+        "v3.0",
+        "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        json!({"data_files_size_in_mb": 100, "video_files_size_in_mb": 200}),
+    )?;
+    write_stats(dir)
+}
+
+/// Writes `episodes` as a LeRobot v2.1 dataset at `root` (one parquet file per episode,
+/// JSON-lines metadata with per-episode statistics), which must not exist yet.
+pub fn write_v21(
+    root: &Path,
+    spec: &DatasetSpec,
+    episodes: &[NewEpisode],
+) -> Result<(), DataError> {
+    check(spec, episodes)?;
+    atomically(root, |dir| {
+        let tasks = task_list(episodes);
+        let mut from = 0;
+        let mut lines = String::new();
+        for (e, ep) in episodes.iter().enumerate() {
+            let path = dir.join(format!("data/chunk-{:03}/episode_{e:06}.parquet", e / 1000));
+            write_parquet(
+                &path,
+                frames_batch(spec, std::slice::from_ref(ep), &tasks, e, from)?,
+            )?;
+            from += ep.frames.len();
+            lines.push_str(
+                &json!({"episode_index": e, "tasks": [ep.task], "length": ep.frames.len()})
+                    .to_string(),
+            );
+            lines.push('\n');
+        }
+        let jsonl = |name: &str, text: &str| {
+            let path = dir.join("meta").join(name);
+            std::fs::create_dir_all(dir.join("meta")).map_err(|e| DataError::io(&path, e))?;
+            std::fs::write(&path, text).map_err(|e| DataError::io(&path, e))
+        };
+        jsonl("episodes.jsonl", &lines)?;
+        let task_lines: String = tasks
+            .iter()
+            .enumerate()
+            .map(|(i, t)| json!({"task_index": i, "task": t}).to_string() + "\n")
+            .collect();
+        jsonl("tasks.jsonl", &task_lines)?;
+        write_info(
+            dir,
+            spec,
+            episodes,
+            tasks.len(),
+            "v2.1",
+            "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+            json!({"total_chunks": episodes.len().div_ceil(1000), "total_videos": 0}),
+        )?;
+        let per_episode = episode_stats(&LeRobotDataset::open(dir)?)?;
+        let stat_lines: String = per_episode
+            .iter()
+            .enumerate()
+            .map(|(e, s)| json!({"episode_index": e, "stats": stats_to_json(s)}).to_string() + "\n")
+            .collect();
+        jsonl("episodes_stats.jsonl", &stat_lines)?;
+        write_json(
+            &dir.join("meta/stats.json"),
+            &stats_to_json(&aggregate_episodes(&per_episode)),
+        )
+    })
+}
+
+/// Builds a dataset in a temporary sibling folder and renames it to `root`.
+fn atomically(
+    root: &Path,
+    build: impl FnOnce(&Path) -> Result<(), DataError>,
+) -> Result<(), DataError> {
+    if root.exists() {
+        return Err(DataError::meta(root, "already exists; choose a new folder"));
     }
-    features.insert(
-        spec.state.0.clone(),
-        json!({"dtype": "float32", "shape": [spec.state.1], "names": null}),
-    );
-    features.insert(
-        spec.action.0.clone(),
-        json!({"dtype": "float32", "shape": [spec.action.1], "names": null}),
-    );
-    features.insert(
-        "timestamp".into(),
-        json!({"dtype": "float32", "shape": [1], "names": null}),
-    );
-    for k in ["frame_index", "episode_index", "index", "task_index"] {
-        features.insert(
-            k.into(),
-            json!({"dtype": "int64", "shape": [1], "names": null}),
-        );
+    let tmp = root.with_file_name(format!(
+        ".{}.tmp-{}",
+        root.file_name()
+            .map(|n| n.to_string_lossy())
+            .unwrap_or_default(),
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let result =
+        build(&tmp).and_then(|_| std::fs::rename(&tmp, root).map_err(|e| DataError::io(root, e)));
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
     }
-    let info = json!({
-        "codebase_version": "v3.0",
-        "robot_type": spec.robot_type,
-        "total_episodes": episodes.len(),
-        "total_frames": frames.len(),
-        "total_tasks": tasks.len(),
-        "chunks_size": 1000,
-        "data_files_size_in_mb": 100,
-        "video_files_size_in_mb": 200,
-        "fps": spec.fps,
-        "splits": {"train": format!("0:{}", episodes.len())},
-        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-        "video_path": null,
-        "features": features,
-    });
-    let info_path = dir.join("meta/info.json");
-    std::fs::write(
-        &info_path,
-        serde_json::to_string_pretty(&info).expect("json"),
-    )
-    .map_err(|e| DataError::io(&info_path, e))?;
-    let stats = stats_to_json(&compute_stats(&LeRobotDataset::open(dir)?)?);
-    let stats_path = dir.join("meta/stats.json");
-    std::fs::write(
-        &stats_path,
-        serde_json::to_string_pretty(&stats).expect("json"),
-    )
-    .map_err(|e| DataError::io(&stats_path, e))
+    result
 }
 
 /// Rewrites a dataset (v2.1 or v3.0) as v3.0 at `out`: its image features, its state
