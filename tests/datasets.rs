@@ -203,13 +203,27 @@ fn episode_index_gaps_and_wrong_column_types_are_named() {
     let dir = pi0_tests::temp_dir("gapds");
     copy_dir(&v21(), &dir);
     let eps = dir.join("meta/episodes.jsonl");
-    let kept: String = std::fs::read_to_string(&eps).unwrap().lines().filter(|l| !l.contains("\"episode_index\": 2,")).map(|l| format!("{l}\n")).collect();
+    let kept: String = std::fs::read_to_string(&eps)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.contains("\"episode_index\": 2,"))
+        .map(|l| format!("{l}\n"))
+        .collect();
     std::fs::write(&eps, kept).unwrap();
     let err = LeRobotDataset::open(&dir).unwrap_err().to_string();
-    assert!(err.contains("gap") && err.contains("expected episode 2, found 3"), "{err}");
+    assert!(
+        err.contains("gap") && err.contains("expected episode 2, found 3"),
+        "{err}"
+    );
 
     // An image column asked for as numbers.
     let ds = LeRobotDataset::open(&v21()).unwrap();
-    let err = ds.for_each_episode(&["observation.images.image"], |_, _| Ok(())).unwrap_err().to_string();
-    assert!(err.contains("observation.images.image") && err.contains("expected numbers"), "{err}");
+    let err = ds
+        .for_each_episode(&["observation.images.image"], |_, _| Ok(()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("observation.images.image") && err.contains("expected numbers"),
+        "{err}"
+    );
 }

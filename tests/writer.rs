@@ -4,33 +4,30 @@
 use pi0_data::LeRobotDataset;
 use pi0_data::frames::{FeatureMapping, FrameStore};
 use pi0_data::stats::compute_stats;
-use pi0_data::writer::{DatasetSpec, NewEpisode, NewFrame, write_v30};
+use pi0_data::writer::{DatasetSpec, NewEpisode, write_v30};
+
+/// The fixture's two cameras, state and actions in memory.
+fn two_camera_store(ds: &LeRobotDataset) -> FrameStore {
+    let mut mapping = FeatureMapping::libero();
+    mapping.cameras.truncate(2);
+    FrameStore::load(ds, &mapping).unwrap()
+}
 
 fn fixture_episodes() -> (LeRobotDataset, FrameStore, Vec<NewEpisode>) {
     let ds =
         LeRobotDataset::open(&pi0_tests::shared_dir().join("fixtures/lerobot-v30-tiny")).unwrap();
-    let mut mapping = FeatureMapping::libero();
-    mapping.cameras.truncate(2);
-    let store = FrameStore::load(&ds, &mapping).unwrap();
-    let episodes = ds
-        .episodes
-        .iter()
-        .map(|ep| NewEpisode {
-            task: ep.tasks[0].clone(),
-            frames: (ep.from_index..ep.from_index + ep.length)
-                .map(|f| NewFrame {
-                    images: store
-                        .images
-                        .iter()
-                        .map(|imgs| imgs.as_ref().unwrap()[f].clone())
-                        .collect(),
-                    state: store.state(f).to_vec(),
-                    action: store.actions[f * 7..(f + 1) * 7].to_vec(),
-                })
-                .collect(),
-        })
-        .collect();
+    let store = two_camera_store(&ds);
+    let episodes = pi0_data::writer::episodes_of(&ds, &store);
     (ds, store, episodes)
+}
+
+/// Frames, tasks and images of `ds` equal those of `store`.
+fn assert_same_frames(ds: &LeRobotDataset, store: &FrameStore) {
+    let again = two_camera_store(ds);
+    assert_eq!(
+        (&again.state, &again.actions, &again.task, &again.images),
+        (&store.state, &store.actions, &store.task, &store.images)
+    );
 }
 
 #[test]
@@ -50,18 +47,7 @@ fn written_dataset_reads_back_identically() {
             (b.index, b.length, &b.tasks, b.from_index)
         );
     }
-    let mut mapping = FeatureMapping::libero();
-    mapping.cameras.truncate(2);
-    let again = FrameStore::load(&back, &mapping).unwrap();
-    assert_eq!(
-        (
-            again.state.clone(),
-            again.actions.clone(),
-            again.task.clone()
-        ),
-        (store.state, store.actions, store.task)
-    );
-    assert_eq!(again.images, store.images);
+    assert_same_frames(&back, &store);
     assert_eq!(compute_stats(&back).unwrap(), compute_stats(&ds).unwrap());
     assert!(out.join("meta/stats.json").exists());
     // Writing over an existing dataset is refused.
@@ -99,13 +85,7 @@ fn v21_converts_to_v30_with_the_same_frames() {
     let (_, store, _) = fixture_episodes();
     let back = LeRobotDataset::open(&out).unwrap();
     assert_eq!(back.version, pi0_data::Version::V30);
-    let mut mapping = FeatureMapping::libero();
-    mapping.cameras.truncate(2);
-    let again = FrameStore::load(&back, &mapping).unwrap();
-    assert_eq!(
-        (again.state, again.actions, again.task, again.images),
-        (store.state, store.actions, store.task, store.images)
-    );
+    assert_same_frames(&back, &store);
     assert_eq!(back.info.fps, 10.0);
     assert_eq!(back.info.extra["robot_type"], "panda");
 }
@@ -118,13 +98,7 @@ fn v21_writer_round_trips() {
     let back = LeRobotDataset::open(&out).unwrap();
     assert_eq!(back.version, pi0_data::Version::V21);
     assert_eq!(back.data_files().len(), 5);
-    let mut mapping = FeatureMapping::libero();
-    mapping.cameras.truncate(2);
-    let again = FrameStore::load(&back, &mapping).unwrap();
-    assert_eq!(
-        (again.state, again.actions, again.task, again.images),
-        (store.state, store.actions, store.task, store.images)
-    );
+    assert_same_frames(&back, &store);
     assert_eq!(compute_stats(&back).unwrap(), compute_stats(&ds).unwrap());
     let lines = std::fs::read_to_string(out.join("meta/episodes_stats.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 5);

@@ -546,25 +546,7 @@ pub fn convert_to_v30(src: &LeRobotDataset, out: &Path) -> Result<(), DataError>
         actions: action.clone(),
     };
     let store = FrameStore::load(src, &mapping)?;
-    let episodes: Vec<NewEpisode> = src
-        .episodes
-        .iter()
-        .map(|ep| NewEpisode {
-            task: ep.tasks.first().cloned().unwrap_or_default(),
-            frames: (ep.from_index..ep.from_index + ep.length)
-                .map(|f| NewFrame {
-                    images: store
-                        .images
-                        .iter()
-                        .map(|imgs| imgs.as_ref().expect("mapped")[f].clone())
-                        .collect(),
-                    state: store.state(f).to_vec(),
-                    action: store.actions[f * store.action_dim..(f + 1) * store.action_dim]
-                        .to_vec(),
-                })
-                .collect(),
-        })
-        .collect();
+    let episodes = episodes_of(src, &store);
     let spec = DatasetSpec {
         fps: info.fps,
         robot_type: info
@@ -583,4 +565,27 @@ pub fn convert_to_v30(src: &LeRobotDataset, out: &Path) -> Result<(), DataError>
         action: (action, store.action_dim),
     };
     write_v30(out, &spec, &episodes)
+}
+
+/// The episodes of `ds` as held in `store` (loaded from `ds`), ready to be written again.
+pub fn episodes_of(ds: &LeRobotDataset, store: &crate::frames::FrameStore) -> Vec<NewEpisode> {
+    let d = store.action_dim;
+    ds.episodes
+        .iter()
+        .map(|ep| NewEpisode {
+            task: ep.tasks.first().cloned().unwrap_or_default(),
+            frames: (ep.from_index..ep.from_index + ep.length)
+                .map(|f| NewFrame {
+                    images: store
+                        .images
+                        .iter()
+                        .flatten()
+                        .map(|imgs| imgs[f].clone())
+                        .collect(),
+                    state: store.state(f).to_vec(),
+                    action: store.actions[f * d..(f + 1) * d].to_vec(),
+                })
+                .collect(),
+        })
+        .collect()
 }
