@@ -23,14 +23,11 @@ fn two_cameras() -> FeatureMapping {
 
 fn config(batch: usize, threads: usize) -> LoaderConfig {
     LoaderConfig {
-        batch_size: batch,
-        seed: 3,
         horizon: 8,
         image_size: 32,
         state_dim: 8,
         action_dim: 8,
         threads,
-        prefetch: 2,
         augment: vec![
             Some(Augment {
                 crop_rotate: true,
@@ -41,9 +38,7 @@ fn config(batch: usize, threads: usize) -> LoaderConfig {
                 color: true,
             }),
         ],
-        delta_action_dims: None,
-        rotate_180: false,
-        normalization: None,
+        ..LoaderConfig::pi0_libero(batch, 3, false)
     }
 }
 

@@ -127,18 +127,10 @@ fn bench(
         })
     };
     let config = LoaderConfig {
-        batch_size: batch,
-        seed: 0,
-        horizon: 50,
         image_size,
-        state_dim: 32,
-        action_dim: 32,
         threads,
-        prefetch: 2,
         augment: (0..mapping.cameras.len()).map(|i| aug(i == 0)).collect(),
-        delta_action_dims: None,
-        rotate_180: false,
-        normalization: None,
+        ..LoaderConfig::pi0_libero(batch, 0, false)
     };
     let loader = std::sync::Arc::new(Loader::new(store, config)?);
     let stream = loader.stream(0);

@@ -178,9 +178,8 @@ impl FeatureStats {
 
 /// Frame indices LeRobot samples from an episode of `len` frames for image statistics.
 pub fn image_sample_indices(len: usize) -> Vec<usize> {
-    let min_samples = len.min(100);
-    let n = ((len as f64).powf(0.75) as usize).clamp(min_samples, 10_000.max(min_samples));
-    let n = n.max(min_samples);
+    // len^0.75 frames, at least min(len, 100) and at most 10 000.
+    let n = ((len as f64).powf(0.75) as usize).clamp(len.min(100), 10_000);
     if n <= 1 {
         return vec![0; n];
     }
