@@ -80,10 +80,24 @@ def main():
         model.zero_grad(set_to_none=True)
         return float(loss)
 
+    # A whole optimiser step as LeRobot trains: forward, backward, global-norm clipping, AdamW
+    # (openpi's pi0_libero settings).
+    optim = torch.optim.AdamW(model.parameters(), lr=2.5e-5, betas=(0.9, 0.95), eps=1e-8,
+                              weight_decay=1e-10)
+
+    def step():
+        loss = model.forward(images, masks, tokens, token_mask, state, actions, noise, t).mean()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optim.step()
+        optim.zero_grad(set_to_none=True)
+        return float(loss)
+
     model.eval()
     sample_times = timed(args.warmup, args.runs, sample)
     model.train()
     train_times = timed(args.warmup, args.runs, train)
+    step_times = timed(args.warmup, args.runs, step)
     print(json.dumps({
         "impl": "lerobot-0.6.1-pytorch",
         "torch": torch.__version__,
@@ -92,6 +106,7 @@ def main():
         "cameras": cams,
         "sample_median_s": statistics.median(sample_times),
         "train_fwd_bwd_median_s": statistics.median(train_times),
+        "train_step_median_s": statistics.median(step_times),
         "peak_rss_gib": round(peak_rss_gib(), 2),
     }))
 

@@ -19,7 +19,8 @@ pub struct Args {
     /// Checkpoint folder to take the config (and weights) from instead of a preset.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// What to time: `sample`, `train` (forward + backward of the mean loss) or `both`.
+    /// What to time: `sample`, `train` (forward + backward of the mean loss, then a whole
+    /// optimiser step with clipping and AdamW) or `both`.
     #[arg(long, default_value = "both")]
     mode: String,
     /// Batch size.
@@ -179,6 +180,25 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
             json!(median(times.clone())),
         );
         result.insert("train_times_s".into(), json!(times));
+
+        // A whole optimiser step as `pi0 train` runs it: forward, backward, global-norm
+        // clipping, AdamW (openpi's pi0_libero settings).
+        let mut model = pi0_train::param_ids::with_stable_ids(ad_model);
+        let mut optim = burn::optim::AdamWConfig::new()
+            .with_beta_1(0.9)
+            .with_beta_2(0.95)
+            .with_epsilon(1e-8)
+            .with_weight_decay(1e-10)
+            .init();
+        let times = time_runs(args.warmup, args.runs, || {
+            let (loss, mut grads) =
+                pi0_train::trainer::gradients(&model, &obs, actions.clone(), noise.clone(), &time);
+            pi0_train::clip::clip_global_norm(&model, &mut grads, 1.0);
+            model = optim.step(2.5e-5, model.clone(), grads);
+            loss
+        });
+        result.insert("train_step_median_s".into(), json!(median(times.clone())));
+        result.insert("train_step_times_s".into(), json!(times));
     } else {
         drop(model);
     }

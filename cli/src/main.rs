@@ -7,6 +7,7 @@ mod dataset;
 mod info;
 mod parity;
 mod sample;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +31,10 @@ enum Command {
     Bench(bench::Args),
     /// Print a model preset as TOML (the format of configs/).
     Config(config::Args),
+    /// Fine-tune π0 from a recipe (default: the tiny model on the synthetic dataset).
+    Train(train::Args),
+    /// Draw a run's loss, validation and learning-rate curves to a PNG.
+    Plot(train::PlotArgs),
     /// Inspect LeRobot datasets (v2.1, v3.0) and compute their normalisation statistics.
     #[command(subcommand)]
     Dataset(dataset::Command),
@@ -69,6 +74,8 @@ fn main() {
         Command::Bench(a) => bench::run(a),
         Command::Config(a) => config::run(a),
         Command::Dataset(c) => dataset::run(c),
+        Command::Train(a) => train::run(a),
+        Command::Plot(a) => train::plot(a),
     };
     match result {
         Ok(code) => std::process::exit(code),

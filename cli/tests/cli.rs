@@ -166,3 +166,54 @@ fn dataset_info_and_stats() {
     assert_eq!(code, 2);
     assert!(err.contains("/nonexistent/ds/meta/info.json"), "{err}");
 }
+
+#[test]
+fn train_resume_plot_and_sample_the_result() {
+    let dir = std::env::temp_dir().join(format!("pi0-cli-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run_dir = dir.join("run");
+    let (code, out, err) = run(pi0()
+        .args(["train", "--steps", "3", "--run"])
+        .arg(&run_dir));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["step"], 3);
+    assert!(v["val_action_mse"].as_f64().unwrap().is_finite());
+    // Running again without --resume would overwrite the run: refused with the way out named.
+    let (code, _, err) = run(pi0().args(["train", "--steps", "3", "--run"]).arg(&run_dir));
+    assert_eq!(code, 2);
+    assert!(err.contains("--resume"), "{err}");
+    let (code, out, err) = run(pi0()
+        .args(["train", "--resume", "--steps", "5", "--run"])
+        .arg(&run_dir));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!((v["step"].as_u64(), v["steps_run"].as_u64()), (Some(5), Some(2)));
+
+    let (code, out, err) = run(pi0().arg("plot").arg(&run_dir));
+    assert_eq!(code, 0, "{err}");
+    let png = PathBuf::from(out.trim());
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (1000, 900));
+
+    let ckpt = run_dir.join("checkpoints/step_00000005");
+    std::fs::write(
+        dir.join("obs.json"),
+        r#"{"prompt": "push the block away", "state": [0.1, -0.2, 0.3, 0, 0, 0, 0.5, 0.5], "images": [null, null]}"#,
+    )
+    .unwrap();
+    let (code, out, err) = run(pi0()
+        .args(["sample", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--obs")
+        .arg(dir.join("obs.json")));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains('['), "{out}");
+
+    // An unknown recipe field is named.
+    std::fs::write(dir.join("bad.toml"), "name = \"x\"\nlearning_rate = 1\n").unwrap();
+    let (code, _, err) = run(pi0().args(["train", "--recipe"]).arg(dir.join("bad.toml")).arg("--run").arg(dir.join("bad")));
+    assert_eq!(code, 2);
+    assert!(err.contains("bad.toml") && err.contains("learning_rate"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -184,6 +184,38 @@ impl FrameStore {
         (chunk, pad)
     }
 
+    /// The frames of the episodes `keep` accepts, as a store of their own (for holding
+    /// episodes out of training). Episode indices are kept; frames are renumbered.
+    pub fn select_episodes(&self, keep: impl Fn(i64) -> bool) -> FrameStore {
+        let mut out = FrameStore {
+            episode: Vec::new(),
+            episode_range: BTreeMap::new(),
+            state_dim: self.state_dim,
+            action_dim: self.action_dim,
+            state: Vec::new(),
+            actions: Vec::new(),
+            task: Vec::new(),
+            images: self.images.iter().map(|c| c.as_ref().map(|_| Vec::new())).collect(),
+        };
+        for (&ep, &(start, len)) in &self.episode_range {
+            if !keep(ep) {
+                continue;
+            }
+            out.episode_range.insert(ep, (out.episode.len(), len));
+            out.episode.extend(std::iter::repeat_n(ep, len));
+            let (s, a) = (self.state_dim, self.action_dim);
+            out.state.extend_from_slice(&self.state[start * s..(start + len) * s]);
+            out.actions.extend_from_slice(&self.actions[start * a..(start + len) * a]);
+            out.task.extend_from_slice(&self.task[start..start + len]);
+            for (dst, src) in out.images.iter_mut().zip(&self.images) {
+                if let (Some(dst), Some(src)) = (dst, src) {
+                    dst.extend_from_slice(&src[start..start + len]);
+                }
+            }
+        }
+        out
+    }
+
     /// The state of global frame `frame`.
     pub fn state(&self, frame: usize) -> &[f32] {
         &self.state[frame * self.state_dim..(frame + 1) * self.state_dim]

@@ -12,6 +12,7 @@ pub mod info;
 pub mod loader;
 pub mod norm;
 pub mod stats;
+pub mod synthetic;
 pub mod transforms;
 pub mod writer;
 
