@@ -253,7 +253,10 @@ impl Loader {
     fn sample(&self, step: u64, slot: usize, frame: usize) -> Result<SampleOut, DataError> {
         let s = &self.store;
         let c = &self.config;
-        let mut rng = StdRng::seed_from_u64(mix(c.seed, step + 1, slot as u64 + 1));
+        // Seeded by the sample's position in the stream of samples, so that the same sample
+        // gets the same augmentation however the stream is cut into batches.
+        let position = step * c.batch_size as u64 + slot as u64;
+        let mut rng = StdRng::seed_from_u64(mix(c.seed, position + 1, 1));
         let mut images = Vec::with_capacity(s.images.len());
         for (cam, imgs) in s.images.iter().enumerate() {
             let side = c.image_size as usize;

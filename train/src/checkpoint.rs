@@ -27,8 +27,8 @@ pub struct TrainState {
     pub dataset: String,
     /// Index of the next micro-batch the loader produces (`step × grad_accum`).
     pub loader_step: u64,
-    /// How noise and times are drawn: a fresh generator per (seed, step, micro-batch), so
-    /// the generator state is the step counter itself.
+    /// How noise and times are drawn: a fresh generator per (seed, sample index), so the
+    /// generator state is the step counter itself.
     pub rng: String,
     /// The initial checkpoint, if any.
     pub init: Option<PathBuf>,

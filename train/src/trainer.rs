@@ -5,8 +5,8 @@
 //! [`Trainer::run`] → [`Trainer::train_step`] → [`Trainer::save`].
 //!
 //! Determinism: batches are a pure function of (seed, micro-batch index) (see
-//! `pi0_data::loader`), and the noise and flow times of micro-batch `m` of step `s` come from a
-//! generator seeded with (seed, s, m). A resumed run therefore sees exactly the inputs of an
+//! `pi0_data::loader`), and the noise and flow time of every sample come from a generator seeded
+//! with (seed, the sample's index in the run). A resumed run therefore sees exactly the inputs of an
 //! uninterrupted one, and with the optimiser and EMA state restored bit-exactly its weights are
 //! identical.
 
@@ -108,7 +108,7 @@ pub struct Trainer {
     progress: bool,
 }
 
-const RNG_SCHEME: &str = "per-step: StdRng(mix(seed, step, micro_batch))";
+const RNG_SCHEME: &str = "per sample: StdRng(mix(seed, sample_index)), sample_index = step × batch_size + i";
 
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
     let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
@@ -117,20 +117,26 @@ fn mix(seed: u64, a: u64, b: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Noise `[b, h, a]` and flow times for one micro-batch, drawn on the host so that every
-/// backend sees the same values.
-pub fn noise_and_times(config: &Pi0Config, b: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let n = b * config.chunk_size * config.max_action_dim;
-    let noise: Vec<f32> = (0..n).map(|_| StandardNormal.sample(&mut rng)).collect();
-    let times = pi0_model::timestep::sample_flow_times(
-        b,
-        config.time_beta_alpha,
-        config.time_beta_beta,
-        config.time_scale,
-        config.time_offset,
-        &mut rng,
-    );
+/// Noise `[b, h, a]` and flow times for `b` consecutive samples starting at sample `first` of
+/// the run's sample stream, drawn on the host (so every backend sees the same values) from a
+/// generator per sample: the same sample gets the same draw however the stream is cut into
+/// micro-batches.
+pub fn noise_and_times(config: &Pi0Config, seed: u64, first: u64, b: usize) -> (Vec<f32>, Vec<f32>) {
+    let per = config.chunk_size * config.max_action_dim;
+    let mut noise = Vec::with_capacity(b * per);
+    let mut times = Vec::with_capacity(b);
+    for i in 0..b as u64 {
+        let mut rng = StdRng::seed_from_u64(mix(seed, first + i, 0));
+        noise.extend((0..per).map(|_| -> f32 { StandardNormal.sample(&mut rng) }));
+        times.extend(pi0_model::timestep::sample_flow_times(
+            1,
+            config.time_beta_alpha,
+            config.time_beta_beta,
+            config.time_scale,
+            config.time_offset,
+            &mut rng,
+        ));
+    }
     (noise, times)
 }
 
@@ -420,7 +426,8 @@ impl Trainer {
         for (m, hb) in micro.iter().enumerate() {
             let batch = self.to_batch(hb)?;
             let b = hb.frames.len();
-            let (noise, times) = noise_and_times(&config, b, mix(self.recipe.train.seed, self.step, m as u64));
+            let first = (self.step * micro.len() as u64 + m as u64) * b as u64;
+            let (noise, times) = noise_and_times(&config, self.recipe.train.seed, first, b);
             let noise = Tensor::<3>::from_data(
                 TensorData::new(noise, [b, config.chunk_size, config.max_action_dim]),
                 &self.device,
@@ -489,7 +496,7 @@ impl Trainer {
             let hb = loader.load_batch(i as u64)?;
             let batch = hb.to_batch(&self.tokenizer, c.tokenizer_max_length, c.vision.image_size, &device)?;
             let b = hb.frames.len();
-            let (noise, times) = noise_and_times(c, b, mix(self.recipe.train.seed ^ 0xFA11, i as u64, 0));
+            let (noise, times) = noise_and_times(c, self.recipe.train.seed ^ 0xFA11, (i * b) as u64, b);
             let noise = Tensor::<3>::from_data(
                 TensorData::new(noise, [b, c.chunk_size, c.max_action_dim]),
                 &device,

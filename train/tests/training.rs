@@ -329,3 +329,31 @@ fn bad_input_is_refused_before_any_step() {
     assert!(err.contains("recipe differs"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn gradient_accumulation_equals_the_whole_batch() {
+    let run = |accum: usize, name: &str| {
+        let dir = temp_dir(name);
+        let mut r = quick_recipe(2);
+        r.train.grad_accum = accum;
+        r.train.ema_decay = None;
+        r.validation.episodes = 0;
+        let mut t = Trainer::prepare(r, options(&dir, false, Device::flex())).unwrap();
+        t.run().unwrap();
+        let w = weights(&t.model);
+        let _ = std::fs::remove_dir_all(&dir);
+        w
+    };
+    let (whole, split) = (run(1, "accum1"), run(2, "accum2"));
+    let mut worst = 0.0f32;
+    for (path, a) in &whole {
+        let b = &split[path];
+        let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+        for (x, y) in a.iter().zip(b) {
+            worst = worst.max((x - y).abs() / scale);
+        }
+    }
+    // Same samples, same noise, same augmentation: only the summation order differs.
+    assert!(worst < 1e-4, "largest relative difference {worst}");
+    assert!(whole != split || worst == 0.0);
+}
