@@ -128,7 +128,9 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
     let device = args.backend.device()?;
     let mut result = serde_json::Map::new();
     let start = Instant::now();
-    let model = build(&args, &device)?;
+    let dtype = args.backend.dtype()?;
+    let model = build(&args, &device)?.with_dtype(dtype);
+    result.insert("dtype".into(), json!(args.backend.dtype));
     let c = model.config.clone();
     let cameras = args.cameras.unwrap_or(c.num_cameras).min(c.num_cameras);
     let b = args.batch;
@@ -154,10 +156,22 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
             "# model built and first sample after {:.1} s",
             start.elapsed().as_secs_f64()
         );
-        result.insert("sample_median_s".into(), json!(median(times.clone())));
+        let check = model.sample_actions(&obs, noise.clone(), None).actions;
+        let abs_mean = check.abs().mean().into_scalar::<f32>();
+        result.insert("actions_abs_mean".into(), json!(abs_mean));
+        result.insert("actions_finite".into(), json!(abs_mean.is_finite()));
+        let m = median(times.clone());
+        result.insert("sample_median_s".into(), json!(m));
+        result.insert("samples_per_s".into(), json!(b as f64 / m));
         result.insert("sample_times_s".into(), json!(times));
     }
-    if matches!(args.mode.as_str(), "train" | "both") {
+    if args.mode == "train" && dtype != DType::F32 {
+        anyhow::bail!(
+            "training in {} is not supported yet: use --dtype f32 with --mode train",
+            args.backend.dtype
+        );
+    }
+    if matches!(args.mode.as_str(), "train" | "both") && dtype == DType::F32 {
         let ad = device.clone().autodiff();
         drop(model);
         let ad_model = build(&args, &ad)?;

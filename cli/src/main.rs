@@ -49,9 +49,24 @@ pub struct BackendArgs {
     /// Device index for GPU backends.
     #[arg(long, default_value_t = 0)]
     pub device: usize,
+    /// Weight and activation precision for inference: f32, bf16 or f16 (SigLIP, the projector,
+    /// norms and the action head stay f32). bf16 needs a backend that has it (cuda, flex).
+    #[arg(long, default_value = "f32")]
+    pub dtype: String,
 }
 
 impl BackendArgs {
+    /// The selected inference precision.
+    pub fn dtype(&self) -> anyhow::Result<burn::tensor::DType> {
+        use burn::tensor::DType;
+        Ok(match self.dtype.as_str() {
+            "f32" => DType::F32,
+            "bf16" => DType::BF16,
+            "f16" => DType::F16,
+            other => anyhow::bail!("--dtype {other}: expected f32, bf16 or f16"),
+        })
+    }
+
     /// The selected Burn device.
     pub fn device(&self) -> anyhow::Result<burn::tensor::Device> {
         let backend: pi0_model::device::Backend = self.backend.parse()?;

@@ -49,6 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
         tracing::info!("loaded {} ({layout} layout)", dir.display());
         (model, Some(dir))
     };
+    let model = model.with_dtype(args.backend.dtype()?);
     let (obs, noise) = match &args.obs {
         Some(path) if path.extension().is_some_and(|e| e == "safetensors") => {
             read_safetensors_obs(&model, path, &device)?

@@ -21,6 +21,7 @@ pub mod observation;
 pub mod params;
 pub mod parity;
 pub mod pi0;
+pub mod precision;
 pub mod preprocess;
 pub mod rope;
 pub mod siglip;

@@ -34,6 +34,21 @@ pub fn mask_to_bias(allowed: Tensor<3, Bool>) -> Tensor<4> {
         .reshape([b, 1, q, k])
 }
 
+/// [`mask_to_bias`] in `dtype`. f16 cannot hold the references' −2.38e38 (it would become −∞,
+/// and a fully masked row would turn into NaN), so there the bias is −3e4: far below any logit,
+/// yet finite after adding one.
+pub fn mask_to_bias_in(allowed: Tensor<3, Bool>, dtype: burn::tensor::DType) -> Tensor<4> {
+    if dtype == burn::tensor::DType::F16 {
+        let [b, q, k] = allowed.dims();
+        Tensor::<3>::zeros([b, q, k], &allowed.device())
+            .mask_fill(allowed.bool_not(), -3.0e4)
+            .reshape([b, 1, q, k])
+            .cast(dtype)
+    } else {
+        mask_to_bias(allowed).cast(dtype)
+    }
+}
+
 /// Positions `cumsum(pad) - 1`: padding repeats the previous id and a masked camera does not
 /// advance the count.
 pub fn positions_from_pad(pad: Tensor<2, Bool>) -> Tensor<2, Int> {

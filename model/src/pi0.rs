@@ -15,7 +15,7 @@ use crate::config::Pi0Config;
 use crate::error::ModelError;
 use crate::gemma::{AttentionShape, Gemma, KvCache, MixtureInput, mixture_forward};
 use crate::hooks::LayerHook;
-use crate::mask::{make_attn_mask, mask_to_bias, positions_from_pad};
+use crate::mask::{make_attn_mask, mask_to_bias_in, positions_from_pad};
 use crate::observation::Observation;
 use crate::siglip::SiglipVision;
 use crate::timestep::time_embedding;
@@ -138,7 +138,10 @@ impl Pi0 {
     /// # Shapes
     /// - `images`: `[B, 3, S, S]` → `[B, tokens_per_image, Wvlm]`
     pub fn embed_image(&self, images: Tensor<4>) -> Tensor<3> {
-        self.projector.forward(self.vision.forward(images))
+        let vision_dtype = self.projector.weight.val().dtype();
+        self.projector
+            .forward(self.vision.forward(images.cast(vision_dtype)))
+            .cast(self.compute_dtype())
     }
 
     /// Token embeddings scaled by `sqrt(Wvlm)` (the scale rounded to the weight dtype first).
@@ -180,8 +183,9 @@ impl Pi0 {
         let [b, h, _] = x_t.dims();
         let we = self.config.expert.width;
         let device = x_t.device();
-        let state_token = self.state_proj.forward(state).reshape([b, 1, we]);
-        let action = self.action_in_proj.forward(x_t);
+        let dtype = self.compute_dtype();
+        let state_token = self.state_proj.forward(state.cast(dtype)).reshape([b, 1, we]);
+        let action = self.action_in_proj.forward(x_t.cast(dtype));
         let temb = time_embedding(
             time,
             we,
@@ -228,7 +232,7 @@ impl Pi0 {
         let suffix = self.embed_suffix(obs.state.clone(), x_t.clone(), time);
         let pad = Tensor::cat(vec![prefix.pad, suffix.pad], 1);
         let ar = Tensor::cat(vec![prefix.ar, suffix.ar], 1);
-        let bias = mask_to_bias(make_attn_mask(pad.clone(), ar)).cast(prefix.embs.dtype());
+        let bias = mask_to_bias_in(make_attn_mask(pad.clone(), ar), prefix.embs.dtype());
         let out = mixture_forward(
             [&self.vlm, &self.expert],
             self.attention_shape(),
@@ -279,7 +283,7 @@ impl Pi0 {
     ) -> (KvCache, Tensor<2, Bool>) {
         let prefix = self.embed_prefix(obs);
         let bias =
-            mask_to_bias(make_attn_mask(prefix.pad.clone(), prefix.ar)).cast(prefix.embs.dtype());
+            mask_to_bias_in(make_attn_mask(prefix.pad.clone(), prefix.ar), prefix.embs.dtype());
         let out = mixture_forward(
             [&self.vlm, &self.expert],
             self.attention_shape(),
@@ -316,7 +320,7 @@ impl Pi0 {
         let s = 1 + h;
         let to_prefix = prefix_pad.clone().reshape([b, 1, p]).expand([b, s, p]);
         let within = make_attn_mask(suffix.pad.clone(), suffix.ar);
-        let bias = mask_to_bias(Tensor::cat(vec![to_prefix, within], 2)).cast(suffix.embs.dtype());
+        let bias = mask_to_bias_in(Tensor::cat(vec![to_prefix, within], 2), suffix.embs.dtype());
         let offset = prefix_pad.clone().int().sum_dim(1);
         let positions = positions_from_pad(suffix.pad) + offset;
         let out = mixture_forward(
