@@ -7,6 +7,7 @@ mod dataset;
 mod info;
 mod parity;
 mod sample;
+mod steer;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -35,6 +36,9 @@ enum Command {
     Train(train::Args),
     /// Draw a run's loss, validation and learning-rate curves to a PNG.
     Plot(train::PlotArgs),
+    /// Text-latent steering: collect task latents, decode them with the logit lens.
+    #[command(subcommand)]
+    Steer(steer::Command),
     /// Inspect LeRobot datasets (v2.1, v3.0) and compute their normalisation statistics.
     #[command(subcommand)]
     Dataset(dataset::Command),
@@ -90,6 +94,7 @@ fn main() {
         Command::Config(a) => config::run(a),
         Command::Dataset(c) => dataset::run(c),
         Command::Train(a) => train::run(a),
+        Command::Steer(c) => steer::run(c),
         Command::Plot(a) => train::plot(a),
     };
     match result {

@@ -217,3 +217,42 @@ fn train_resume_plot_and_sample_the_result() {
     assert!(err.contains("bad.toml") && err.contains("learning_rate"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn steer_collect_and_decode_round_trip_the_prompt() {
+    let dir = std::env::temp_dir().join(format!("pi0-cli-steer-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run_dir = dir.join("run");
+    let (code, _, err) = run(pi0().args(["train", "--steps", "2", "--run"]).arg(&run_dir));
+    assert_eq!(code, 0, "{err}");
+    let ckpt = run_dir.join("checkpoints/step_00000002");
+    let latent = dir.join("a.safetensors");
+    let (code, out, err) = run(pi0()
+        .args(["steer", "collect", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--dataset")
+        .arg(run_dir.join("dataset"))
+        .args(["--task", "push the block away", "--episodes", "3", "--frames", "0..4", "--out"])
+        .arg(&latent));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["frames"], 12);
+    let (code, out, err) = run(pi0()
+        .args(["steer", "decode", "--layer", "0", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--latent")
+        .arg(&latent));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["ids"], v["prompt_ids"]);
+    assert!(v["text"].as_str().unwrap().contains("push the block away"));
+    // A layer the model does not have is named.
+    let (code, _, err) = run(pi0()
+        .args(["steer", "decode", "--layer", "9", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--latent")
+        .arg(&latent));
+    assert_eq!(code, 2);
+    assert!(err.contains("layer 9"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -309,7 +309,13 @@ impl Loader {
 
     /// Decodes the batch at `step` on `threads` threads.
     pub fn load_batch(&self, step: u64) -> Result<HostBatch, DataError> {
-        let frames = self.batch_frames(step);
+        self.load_frames(step, &self.batch_frames(step))
+    }
+
+    /// Decodes the given global frames as one batch (augmentation seeded as batch `step`):
+    /// for passes over an exact set of frames, such as collecting text latents.
+    pub fn load_frames(&self, step: u64, frames: &[usize]) -> Result<HostBatch, DataError> {
+        let frames = frames.to_vec();
         let threads = self.config.threads.max(1).min(frames.len());
         let per = frames.len().div_ceil(threads);
         let results: Vec<Result<Vec<SampleOut>, DataError>> = std::thread::scope(|scope| {
