@@ -38,6 +38,10 @@ pub struct Args {
     /// Valid text tokens in the prompt (default 20, capped at the token budget).
     #[arg(long, default_value_t = 20)]
     text_tokens: usize,
+    /// Also time sampling with an active TLI (a latent difference added to 9 text slots at
+    /// every VLM layer but the first), interleaved with plain sampling.
+    #[arg(long)]
+    steer: bool,
     #[command(flatten)]
     backend: BackendArgs,
 }
@@ -156,6 +160,37 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
             "# model built and first sample after {:.1} s",
             start.elapsed().as_secs_f64()
         );
+        if args.steer {
+            let w = c.vlm.width;
+            let mut hook = pi0_steer::SteerHook {
+                text_offset: pi0_steer::capture::text_offset(&model),
+                ..Default::default()
+            };
+            for l in 1..c.vlm.depth {
+                hook.add.insert(
+                    l,
+                    Tensor::<3>::random([1, 9, w], Distribution::Normal(0.0, 0.1), &device)
+                        .cast(model.compute_dtype()),
+                );
+            }
+            // Alternate plain and steered calls so that drift affects both alike.
+            let (mut plain, mut steered) = (Vec::new(), Vec::new());
+            for i in 0..args.warmup + args.runs {
+                for steer in [false, true] {
+                    let t = Instant::now();
+                    let h: Option<&mut dyn pi0_model::LayerHook> = if steer { Some(&mut hook) } else { None };
+                    let a = model.sample_actions(&obs, noise.clone(), h).actions;
+                    let _ = a.abs().mean().into_scalar::<f32>();
+                    if i >= args.warmup {
+                        (if steer { &mut steered } else { &mut plain }).push(t.elapsed().as_secs_f64());
+                    }
+                }
+            }
+            let (p, s) = (median(plain), median(steered));
+            result.insert("sample_plain_interleaved_median_s".into(), json!(p));
+            result.insert("sample_tli_median_s".into(), json!(s));
+            result.insert("tli_overhead".into(), json!(s / p - 1.0));
+        }
         let check = model.sample_actions(&obs, noise.clone(), None).actions;
         let abs_mean = check.abs().mean().into_scalar::<f32>();
         result.insert("actions_abs_mean".into(), json!(abs_mean));

@@ -132,8 +132,7 @@ pub enum Intervention {
         a: String,
         /// Base task B's latent.
         b: String,
-        /// α schedule.
-        #[serde(flatten)]
+        /// α schedule, e.g. `{ schedule = "per_call", n = 24 }`.
         alpha: Alpha,
         /// Layers.
         #[serde(default)]
@@ -154,8 +153,7 @@ pub enum Intervention {
         a: String,
         /// Base task B's latent.
         b: String,
-        /// α schedule.
-        #[serde(flatten)]
+        /// α schedule, e.g. `{ schedule = "per_call", n = 24 }`.
         alpha: Alpha,
     },
     /// Prompt A's ids until the given call, then prompt B's (π0ˢ).
@@ -345,4 +343,36 @@ pub fn with_prompt(obs: &Observation, ids: &[u32], len: usize) -> Observation {
     obs.tokens = Tensor::<2, Int>::from_data(TensorData::new(t, [b, len]), &device);
     obs.token_mask = Tensor::from_data(TensorData::new(m, [b, len]), &device);
     obs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interventions_read_from_toml() {
+        let tli: Intervention = toml::from_str(
+            "kind = \"tli\"\na = \"a.safetensors\"\nb = \"b.safetensors\"\nalpha = { schedule = \"per_call\", n = 24 }\nlayers = [5]\n",
+        )
+        .unwrap();
+        assert_eq!(
+            tli,
+            Intervention::Tli {
+                a: "a.safetensors".into(),
+                b: "b.safetensors".into(),
+                alpha: Alpha::PerCall { n: 24 },
+                layers: Some(vec![5]),
+                blank: false,
+                tei: false,
+                slots: SlotRule::Nine,
+            }
+        );
+        let blank: Intervention = toml::from_str("kind = \"blank_prompt\"").unwrap();
+        assert_eq!(blank, Intervention::BlankPrompt);
+        let add: Intervention =
+            toml::from_str("kind = \"add\"\nlatent = \"t.safetensors\"\nblank = true\nslots = \"prompt\"").unwrap();
+        assert!(matches!(add, Intervention::Add { blank: true, slots: SlotRule::Prompt, .. }));
+        assert!(toml::from_str::<Intervention>("kind = \"add\"\nlatent = \"t\"\nstrength = 2").is_err());
+        assert!(toml::from_str::<Intervention>("kind = \"warp\"").is_err());
+    }
 }

@@ -357,3 +357,21 @@ fn gradient_accumulation_equals_the_whole_batch() {
     assert!(worst < 1e-4, "largest relative difference {worst}");
     assert!(whole != split || worst == 0.0);
 }
+
+#[test]
+fn init_starts_from_a_checkpoint() {
+    let dir = temp_dir("init");
+    let first = dir.join("first");
+    let mut t = Trainer::prepare(quick_recipe(2), options(&first, false, Device::flex())).unwrap();
+    t.run().unwrap();
+    let ckpt = first.join("checkpoints/step_00000002");
+    let mut r = quick_recipe(1);
+    r.model.preset = None;
+    let mut opts = options(&dir.join("second"), false, Device::flex());
+    opts.init = Some(ckpt.clone());
+    let t = Trainer::prepare(r, opts).unwrap();
+    let (saved, _) =
+        pi0_model::checkpoint::load_pretrained(&ckpt, &Device::flex(), burn::tensor::DType::F32).unwrap();
+    assert_eq!(weights(&t.model), weights(&saved), "the run starts from the checkpoint's weights");
+    let _ = std::fs::remove_dir_all(&dir);
+}
