@@ -19,8 +19,13 @@ fn sample(dtype: DType) -> Vec<f32> {
     assert_eq!(model.action_out_proj.weight.val().dtype(), DType::F32);
     let file = TensorFile::open(&dir.join("inputs.safetensors")).unwrap();
     let inputs = read_inputs(&file, model.config.num_cameras, &device).unwrap();
-    let out = model.sample_actions(&inputs.obs, inputs.noise, None).actions;
-    out.into_data().convert::<f32>().try_into_vec::<f32>().unwrap()
+    let out = model
+        .sample_actions(&inputs.obs, inputs.noise, None)
+        .actions;
+    out.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap()
 }
 
 #[test]
@@ -29,7 +34,10 @@ fn bf16_and_f16_sampling_agree_with_f32() {
     let scale = reference.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     for dtype in [DType::BF16, DType::F16] {
         let got = sample(dtype);
-        assert!(got.iter().all(|v| v.is_finite()), "{dtype:?}: non-finite actions");
+        assert!(
+            got.iter().all(|v| v.is_finite()),
+            "{dtype:?}: non-finite actions"
+        );
         let err = got
             .iter()
             .zip(&reference)

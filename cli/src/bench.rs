@@ -178,11 +178,13 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
             for i in 0..args.warmup + args.runs {
                 for steer in [false, true] {
                     let t = Instant::now();
-                    let h: Option<&mut dyn pi0_model::LayerHook> = if steer { Some(&mut hook) } else { None };
+                    let h: Option<&mut dyn pi0_model::LayerHook> =
+                        if steer { Some(&mut hook) } else { None };
                     let a = model.sample_actions(&obs, noise.clone(), h).actions;
                     let _ = a.abs().mean().into_scalar::<f32>();
                     if i >= args.warmup {
-                        (if steer { &mut steered } else { &mut plain }).push(t.elapsed().as_secs_f64());
+                        (if steer { &mut steered } else { &mut plain })
+                            .push(t.elapsed().as_secs_f64());
                     }
                 }
             }

@@ -98,7 +98,10 @@ pub fn run(command: Command) -> anyhow::Result<i32> {
             let (model, _) = load_pretrained(&a.checkpoint, &device, DType::F32)?;
             let model = model.with_dtype(a.backend.dtype()?);
             let c = &model.config;
-            let tok = PromptTokenizer::from_file(&a.checkpoint.join("tokenizer.json"), c.tokenizer_max_length)?;
+            let tok = PromptTokenizer::from_file(
+                &a.checkpoint.join("tokenizer.json"),
+                c.tokenizer_max_length,
+            )?;
             let (start, end) = a
                 .frames
                 .split_once("..")
@@ -112,7 +115,14 @@ pub fn run(command: Command) -> anyhow::Result<i32> {
                 all_positions: a.all_positions,
             };
             let t0 = std::time::Instant::now();
-            let latent = collect_latent(&model, &tok, &a.dataset, &mapping(&a.mapping, c.num_cameras)?, &spec, &device)?;
+            let latent = collect_latent(
+                &model,
+                &tok,
+                &a.dataset,
+                &mapping(&a.mapping, c.num_cameras)?,
+                &spec,
+                &device,
+            )?;
             let secs = t0.elapsed().as_secs_f64();
             latent.save(&a.out)?;
             println!(
@@ -140,7 +150,12 @@ pub fn run(command: Command) -> anyhow::Result<i32> {
                 model.config.tokenizer_max_length,
             )?;
             let text = tok.inner().decode(&ids, false).unwrap_or_default();
-            let bos = latent.meta.prompt_ids.first().copied().unwrap_or(PromptTokenizer::PALIGEMMA_BOS);
+            let bos = latent
+                .meta
+                .prompt_ids
+                .first()
+                .copied()
+                .unwrap_or(PromptTokenizer::PALIGEMMA_BOS);
             let newline = tok.inner().token_to_id("\n").unwrap_or(108);
             let prompt = obscure_prompt(&ids, bos, newline);
             if let Some(out) = &a.out {

@@ -40,7 +40,9 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
     let mut recipe = Recipe::load(&args.recipe)?;
     if args.resume && args.recipe == "builtin:tiny" {
         // With --resume and no recipe given, the checkpoint's own recipe is used.
-        if let Some((_, dir)) = pi0_train::checkpoint::latest_checkpoint(&args.run.join("checkpoints"))? {
+        if let Some((_, dir)) =
+            pi0_train::checkpoint::latest_checkpoint(&args.run.join("checkpoints"))?
+        {
             let state = pi0_train::checkpoint::read_train_state(&dir)?;
             recipe = Recipe::from_toml_str(&state.recipe, &dir.display().to_string())?;
         }

@@ -172,9 +172,7 @@ fn train_resume_plot_and_sample_the_result() {
     let dir = std::env::temp_dir().join(format!("pi0-cli-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let run_dir = dir.join("run");
-    let (code, out, err) = run(pi0()
-        .args(["train", "--steps", "3", "--run"])
-        .arg(&run_dir));
+    let (code, out, err) = run(pi0().args(["train", "--steps", "3", "--run"]).arg(&run_dir));
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["step"], 3);
@@ -188,7 +186,10 @@ fn train_resume_plot_and_sample_the_result() {
         .arg(&run_dir));
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    assert_eq!((v["step"].as_u64(), v["steps_run"].as_u64()), (Some(5), Some(2)));
+    assert_eq!(
+        (v["step"].as_u64(), v["steps_run"].as_u64()),
+        (Some(5), Some(2))
+    );
 
     let (code, out, err) = run(pi0().arg("plot").arg(&run_dir));
     assert_eq!(code, 0, "{err}");
@@ -212,9 +213,16 @@ fn train_resume_plot_and_sample_the_result() {
 
     // An unknown recipe field is named.
     std::fs::write(dir.join("bad.toml"), "name = \"x\"\nlearning_rate = 1\n").unwrap();
-    let (code, _, err) = run(pi0().args(["train", "--recipe"]).arg(dir.join("bad.toml")).arg("--run").arg(dir.join("bad")));
+    let (code, _, err) = run(pi0()
+        .args(["train", "--recipe"])
+        .arg(dir.join("bad.toml"))
+        .arg("--run")
+        .arg(dir.join("bad")));
     assert_eq!(code, 2);
-    assert!(err.contains("bad.toml") && err.contains("learning_rate"), "{err}");
+    assert!(
+        err.contains("bad.toml") && err.contains("learning_rate"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -232,7 +240,15 @@ fn steer_collect_and_decode_round_trip_the_prompt() {
         .arg(&ckpt)
         .arg("--dataset")
         .arg(run_dir.join("dataset"))
-        .args(["--task", "push the block away", "--episodes", "3", "--frames", "0..4", "--out"])
+        .args([
+            "--task",
+            "push the block away",
+            "--episodes",
+            "3",
+            "--frames",
+            "0..4",
+            "--out",
+        ])
         .arg(&latent));
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();

@@ -195,7 +195,11 @@ impl FrameStore {
             state: Vec::new(),
             actions: Vec::new(),
             task: Vec::new(),
-            images: self.images.iter().map(|c| c.as_ref().map(|_| Vec::new())).collect(),
+            images: self
+                .images
+                .iter()
+                .map(|c| c.as_ref().map(|_| Vec::new()))
+                .collect(),
         };
         for (&ep, &(start, len)) in &self.episode_range {
             if !keep(ep) {
@@ -204,8 +208,10 @@ impl FrameStore {
             out.episode_range.insert(ep, (out.episode.len(), len));
             out.episode.extend(std::iter::repeat_n(ep, len));
             let (s, a) = (self.state_dim, self.action_dim);
-            out.state.extend_from_slice(&self.state[start * s..(start + len) * s]);
-            out.actions.extend_from_slice(&self.actions[start * a..(start + len) * a]);
+            out.state
+                .extend_from_slice(&self.state[start * s..(start + len) * s]);
+            out.actions
+                .extend_from_slice(&self.actions[start * a..(start + len) * a]);
             out.task.extend_from_slice(&self.task[start..start + len]);
             for (dst, src) in out.images.iter_mut().zip(&self.images) {
                 if let (Some(dst), Some(src)) = (dst, src) {

@@ -61,10 +61,7 @@ impl SyntheticSpec {
                         let mut a: Vec<f32> = s[..6].iter().map(|v| k * v).collect();
                         a.push(k.signum());
                         let frame = NewFrame {
-                            images: vec![
-                                self.agent_view(&s),
-                                self.wrist_view(k),
-                            ],
+                            images: vec![self.agent_view(&s), self.wrist_view(k)],
                             state: s.clone(),
                             action: a.clone(),
                         };
@@ -99,7 +96,11 @@ impl SyntheticSpec {
 
     fn wrist_view(&self, k: f32) -> Vec<u8> {
         let n = self.image_side as u32;
-        let corner = if k > 0.0 { [200, 40, 40] } else { [40, 40, 200] };
+        let corner = if k > 0.0 {
+            [200, 40, 40]
+        } else {
+            [40, 40, 200]
+        };
         let img = image::RgbImage::from_fn(n, n, |x, y| {
             if x < n / 4 && y < n / 4 {
                 image::Rgb(corner)

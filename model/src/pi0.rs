@@ -184,7 +184,10 @@ impl Pi0 {
         let we = self.config.expert.width;
         let device = x_t.device();
         let dtype = self.compute_dtype();
-        let state_token = self.state_proj.forward(state.cast(dtype)).reshape([b, 1, we]);
+        let state_token = self
+            .state_proj
+            .forward(state.cast(dtype))
+            .reshape([b, 1, we]);
         let action = self.action_in_proj.forward(x_t.cast(dtype));
         let temb = time_embedding(
             time,
@@ -282,8 +285,10 @@ impl Pi0 {
         hook: Option<&mut (dyn LayerHook + '_)>,
     ) -> (KvCache, Tensor<2, Bool>) {
         let prefix = self.embed_prefix(obs);
-        let bias =
-            mask_to_bias_in(make_attn_mask(prefix.pad.clone(), prefix.ar), prefix.embs.dtype());
+        let bias = mask_to_bias_in(
+            make_attn_mask(prefix.pad.clone(), prefix.ar),
+            prefix.embs.dtype(),
+        );
         let out = mixture_forward(
             [&self.vlm, &self.expert],
             self.attention_shape(),

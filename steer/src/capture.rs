@@ -168,7 +168,12 @@ pub fn collect_latent(
     };
     for (i, chunk) in frames.chunks(spec.batch_size.max(1)).enumerate() {
         let hb = loader.load_frames(i as u64, chunk)?;
-        let batch = hb.to_batch(tokenizer, c.tokenizer_max_length, c.vision.image_size, device)?;
+        let batch = hb.to_batch(
+            tokenizer,
+            c.tokenizer_max_length,
+            c.vision.image_size,
+            device,
+        )?;
         hook.add_batch(model, &batch.obs);
     }
     let prompt = tokenizer.encode(&spec.task)?;

@@ -63,8 +63,19 @@ impl LayerHook for SteerHook {
 
 /// Every real prompt token except the last ("\n") becomes BOS; mask and length unchanged.
 pub fn blank_prompt(obs: &Observation, bos: i64) -> Observation {
-    let ids: Vec<i64> = obs.tokens.clone().into_data().convert::<i64>().try_into_vec().expect("ids");
-    let mask: Vec<bool> = obs.token_mask.clone().into_data().try_into_vec().expect("mask");
+    let ids: Vec<i64> = obs
+        .tokens
+        .clone()
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec()
+        .expect("ids");
+    let mask: Vec<bool> = obs
+        .token_mask
+        .clone()
+        .into_data()
+        .try_into_vec()
+        .expect("mask");
     let [b, l] = obs.tokens.dims();
     let mut out = ids.clone();
     for i in 0..b {
@@ -82,7 +93,10 @@ pub fn blank_prompt(obs: &Observation, bos: i64) -> Observation {
 /// The whole text mask false: the tokens stay but cannot be attended to.
 pub fn mask_prompt(obs: &Observation) -> Observation {
     let mut obs = obs.clone();
-    obs.token_mask = obs.token_mask.clone().bool_and(obs.token_mask.clone().bool_not());
+    obs.token_mask = obs
+        .token_mask
+        .clone()
+        .bool_and(obs.token_mask.clone().bool_not());
     obs
 }
 
@@ -230,7 +244,13 @@ impl Steerer {
         };
         let all_layers: Vec<usize> = (1..c.vlm.depth).collect();
         let prompt_len = |o: &Observation| -> usize {
-            let m: Vec<bool> = o.token_mask.clone().slice([0..1, 0..c.tokenizer_max_length]).into_data().try_into_vec().expect("mask");
+            let m: Vec<bool> = o
+                .token_mask
+                .clone()
+                .slice([0..1, 0..c.tokenizer_max_length])
+                .into_data()
+                .try_into_vec()
+                .expect("mask");
             m.iter().filter(|x| **x).count()
         };
         let slots_for = |rule: SlotRule, o: &Observation| match rule {
@@ -253,7 +273,13 @@ impl Steerer {
             Intervention::None => {}
             Intervention::BlankPrompt => obs = blank_prompt(&obs, self.bos),
             Intervention::MaskPrompt => obs = mask_prompt(&obs),
-            Intervention::Add { latent, layers, scale, blank, slots } => {
+            Intervention::Add {
+                latent,
+                layers,
+                scale,
+                blank,
+                slots,
+            } => {
                 let lat = &self.latents[latent];
                 let n = slots_for(*slots, &obs);
                 for &l in layers.as_ref().unwrap_or(&all_layers) {
@@ -271,7 +297,15 @@ impl Steerer {
                     obs = blank_prompt(&obs, self.bos);
                 }
             }
-            Intervention::Tli { a, b, alpha, layers, blank, tei, slots } => {
+            Intervention::Tli {
+                a,
+                b,
+                alpha,
+                layers,
+                blank,
+                tei,
+                slots,
+            } => {
                 let (la, lb) = (&self.latents[a], &self.latents[b]);
                 let alpha = alpha.at(self.calls, step);
                 let k = tli_coefficient(alpha) as f32;
@@ -290,8 +324,13 @@ impl Steerer {
             }
             Intervention::Tei { a, b, alpha } => {
                 let alpha = alpha.at(self.calls, step);
-                hook.replace_text =
-                    Some(self.tei_embeddings(model, &self.latents[a], &self.latents[b], alpha, &device));
+                hook.replace_text = Some(self.tei_embeddings(
+                    model,
+                    &self.latents[a],
+                    &self.latents[b],
+                    alpha,
+                    &device,
+                ));
             }
             Intervention::Switch { a, b, at_call } => {
                 let ids = if self.calls < *at_call {
@@ -306,19 +345,35 @@ impl Steerer {
     }
 
     /// `(1 − α)·E_A + α·E_B` over the whole text budget (scaled embeddings, zero-padded ids).
-    fn tei_embeddings(&self, model: &Pi0, a: &TextLatent, b: &TextLatent, alpha: f64, device: &Device) -> Tensor<3> {
+    fn tei_embeddings(
+        &self,
+        model: &Pi0,
+        a: &TextLatent,
+        b: &TextLatent,
+        alpha: f64,
+        device: &Device,
+    ) -> Tensor<3> {
         let l = model.config.tokenizer_max_length;
         let embed = |ids: &[u32]| {
             let mut v: Vec<i64> = ids.iter().map(|i| *i as i64).collect();
             v.resize(l, 0);
-            model.embed_language(Tensor::<2, Int>::from_data(TensorData::new(v, [1, l]), device))
+            model.embed_language(Tensor::<2, Int>::from_data(
+                TensorData::new(v, [1, l]),
+                device,
+            ))
         };
         let (ea, eb) = (embed(&a.meta.prompt_ids), embed(&b.meta.prompt_ids));
         ea * (1.0 - alpha) + eb * alpha
     }
 
     /// One steered inference call: prepares, samples, advances the call counter.
-    pub fn sample(&mut self, model: &Pi0, obs: &Observation, noise: Tensor<3>, step: usize) -> SampleOutput {
+    pub fn sample(
+        &mut self,
+        model: &Pi0,
+        obs: &Observation,
+        noise: Tensor<3>,
+        step: usize,
+    ) -> SampleOutput {
         let (obs, mut hook) = self.prepare(model, obs, step);
         let out = model.sample_actions(&obs, noise, Some(&mut hook));
         self.calls += 1;
@@ -369,10 +424,21 @@ mod tests {
         );
         let blank: Intervention = toml::from_str("kind = \"blank_prompt\"").unwrap();
         assert_eq!(blank, Intervention::BlankPrompt);
-        let add: Intervention =
-            toml::from_str("kind = \"add\"\nlatent = \"t.safetensors\"\nblank = true\nslots = \"prompt\"").unwrap();
-        assert!(matches!(add, Intervention::Add { blank: true, slots: SlotRule::Prompt, .. }));
-        assert!(toml::from_str::<Intervention>("kind = \"add\"\nlatent = \"t\"\nstrength = 2").is_err());
+        let add: Intervention = toml::from_str(
+            "kind = \"add\"\nlatent = \"t.safetensors\"\nblank = true\nslots = \"prompt\"",
+        )
+        .unwrap();
+        assert!(matches!(
+            add,
+            Intervention::Add {
+                blank: true,
+                slots: SlotRule::Prompt,
+                ..
+            }
+        ));
+        assert!(
+            toml::from_str::<Intervention>("kind = \"add\"\nlatent = \"t\"\nstrength = 2").is_err()
+        );
         assert!(toml::from_str::<Intervention>("kind = \"warp\"").is_err());
     }
 }

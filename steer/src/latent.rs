@@ -141,7 +141,9 @@ impl TextLatent {
             .metadata()
             .as_ref()
             .and_then(|m| m.get("pi0_text_latent"))
-            .ok_or_else(|| bad("no `pi0_text_latent` metadata (not written by pi0 steer collect)".into()))?;
+            .ok_or_else(|| {
+                bad("no `pi0_text_latent` metadata (not written by pi0 steer collect)".into())
+            })?;
         let meta: LatentMeta =
             serde_json::from_str(meta_text).map_err(|e| bad(format!("metadata: {e}")))?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
@@ -164,7 +166,9 @@ impl TextLatent {
             .collect();
         let per = slots * width;
         Ok(Self {
-            values: (0..layers).map(|l| flat[l * per..(l + 1) * per].to_vec()).collect(),
+            values: (0..layers)
+                .map(|l| flat[l * per..(l + 1) * per].to_vec())
+                .collect(),
             slots,
             width,
             meta,

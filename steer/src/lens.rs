@@ -10,7 +10,12 @@ use crate::error::SteerError;
 use crate::latent::TextLatent;
 
 /// Token ids of the first `slots` text slots of `latent` at `layer`.
-pub fn decode_ids(model: &Pi0, latent: &TextLatent, layer: usize, slots: usize) -> Result<Vec<u32>, SteerError> {
+pub fn decode_ids(
+    model: &Pi0,
+    latent: &TextLatent,
+    layer: usize,
+    slots: usize,
+) -> Result<Vec<u32>, SteerError> {
     if layer >= latent.layers() {
         return Err(SteerError::Config(format!(
             "layer {layer} is out of range: the latent has layers 0..{}",
@@ -34,14 +39,24 @@ pub fn decode_ids(model: &Pi0, latent: &TextLatent, layer: usize, slots: usize) 
         t / n
     };
     let sims = norm(x).matmul(norm(table).transpose());
-    let ids: Vec<i64> = sims.argmax(1).into_data().convert::<i64>().try_into_vec().expect("ids");
+    let ids: Vec<i64> = sims
+        .argmax(1)
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec()
+        .expect("ids");
     Ok(ids.into_iter().map(|i| i as u32).collect())
 }
 
 /// An obscure prompt from the lens: BOS, the decoded ids of the slots after BOS, and `newline`.
 pub fn obscure_prompt(ids: &[u32], bos: u32, newline: u32) -> Vec<u32> {
     let mut out = vec![bos];
-    out.extend(ids.iter().skip(1).copied().filter(|i| *i != newline && *i != 0));
+    out.extend(
+        ids.iter()
+            .skip(1)
+            .copied()
+            .filter(|i| *i != newline && *i != 0),
+    );
     out.push(newline);
     out
 }

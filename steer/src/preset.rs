@@ -33,8 +33,12 @@ pub struct OodPreset {
 
 /// The 40 LIBERO base tasks in the order the ids refer to: libero_10 0–9, goal 10–19,
 /// object 20–29, spatial 30–39.
-pub const BASE_SUITES: [(&str, usize); 4] =
-    [("libero_10", 0), ("libero_goal", 10), ("libero_object", 20), ("libero_spatial", 30)];
+pub const BASE_SUITES: [(&str, usize); 4] = [
+    ("libero_10", 0),
+    ("libero_goal", 10),
+    ("libero_object", 20),
+    ("libero_spatial", 30),
+];
 
 impl OodPreset {
     /// Parses and checks a preset.
@@ -49,8 +53,13 @@ impl OodPreset {
                     t.a.max(t.b)
                 )));
             }
-            if !["libero_goal_ood", "libero_spatial_ood", "libero_object_ood"].contains(&t.suite.as_str()) {
-                return Err(SteerError::Config(format!("{origin}: unknown suite {:?}", t.suite)));
+            if !["libero_goal_ood", "libero_spatial_ood", "libero_object_ood"]
+                .contains(&t.suite.as_str())
+            {
+                return Err(SteerError::Config(format!(
+                    "{origin}: unknown suite {:?}",
+                    t.suite
+                )));
             }
         }
         Ok(p)
@@ -58,21 +67,27 @@ impl OodPreset {
 
     /// The built-in libero-ood preset.
     pub fn libero_ood() -> Self {
-        Self::from_toml_str(include_str!("../presets/libero_ood.toml"), "steer/presets/libero_ood.toml")
-            .expect("the built-in preset is valid")
+        Self::from_toml_str(
+            include_str!("../presets/libero_ood.toml"),
+            "steer/presets/libero_ood.toml",
+        )
+        .expect("the built-in preset is valid")
     }
 
     /// The entry for `prompt`.
     pub fn find(&self, prompt: &str) -> Result<&OodTask, SteerError> {
-        self.task.iter().find(|t| t.prompt == prompt).ok_or_else(|| {
-            SteerError::Config(format!("the preset has no task {prompt:?}"))
-        })
+        self.task
+            .iter()
+            .find(|t| t.prompt == prompt)
+            .ok_or_else(|| SteerError::Config(format!("the preset has no task {prompt:?}")))
     }
 
     /// Checks every prompt against the BDDL files of `libero_ood_dir` (`<suite>/<prompt with _>.bddl`).
     pub fn check_against(&self, libero_ood_dir: &Path) -> Result<(), SteerError> {
         for t in &self.task {
-            let file = libero_ood_dir.join(&t.suite).join(format!("{}.bddl", t.prompt.replace(' ', "_")));
+            let file = libero_ood_dir
+                .join(&t.suite)
+                .join(format!("{}.bddl", t.prompt.replace(' ', "_")));
             if !file.exists() {
                 return Err(SteerError::Config(format!(
                     "preset task {:?}: no BDDL file {}",

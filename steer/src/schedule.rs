@@ -70,7 +70,9 @@ mod tests {
             assert_eq!(a.at(points + 5, 0), 1.0);
             // The sign of the TLI term flips half-way through the grid.
             let flips: Vec<usize> = (1..points)
-                .filter(|&k| tli_coefficient(a.at(k - 1, 0)) > 0.0 && tli_coefficient(a.at(k, 0)) <= 0.0)
+                .filter(|&k| {
+                    tli_coefficient(a.at(k - 1, 0)) > 0.0 && tli_coefficient(a.at(k, 0)) <= 0.0
+                })
                 .collect();
             assert_eq!(flips.len(), 1, "N={n}");
             let k = flips[0];

@@ -39,8 +39,16 @@ fn host(t: Tensor<3>) -> Vec<f32> {
 fn sample_at(obs: &Observation, i: usize) -> Observation {
     let mut o = obs.clone();
     let [_, l] = obs.tokens.dims();
-    o.images = obs.images.iter().map(|x| x.clone().narrow(0, i, 1)).collect();
-    o.image_masks = obs.image_masks.iter().map(|m| m.clone().narrow(0, i, 1)).collect();
+    o.images = obs
+        .images
+        .iter()
+        .map(|x| x.clone().narrow(0, i, 1))
+        .collect();
+    o.image_masks = obs
+        .image_masks
+        .iter()
+        .map(|m| m.clone().narrow(0, i, 1))
+        .collect();
     o.tokens = obs.tokens.clone().slice([i..i + 1, 0..l]);
     o.token_mask = obs.token_mask.clone().slice([i..i + 1, 0..l]);
     let [_, s] = obs.state.dims();
@@ -54,14 +62,22 @@ fn first_sample(obs: &Observation) -> Observation {
 
 fn rel_err(a: &[f32], b: &[f32]) -> f32 {
     let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+    a.iter()
+        .zip(b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+        / scale
 }
 
 #[test]
 fn captures_equal_the_reference_prefix_hidden_states() {
     let (model, obs, _, outputs) = fixture();
     let reference = outputs.host("sample_prefix_hidden").unwrap(); // [depth + 1, B, L, W]
-    let [_, b, l, w] = [reference.shape[0], reference.shape[1], reference.shape[2], reference.shape[3]];
+    let [_, b, l, w] = [
+        reference.shape[0],
+        reference.shape[1],
+        reference.shape[2],
+        reference.shape[3],
+    ];
     let mut hook = CaptureHook::all_positions(&model);
     assert_eq!(hook.len, l);
     hook.add_batch(&model, &obs);
@@ -99,8 +115,17 @@ fn kv(model: &Pi0, obs: &Observation, hook: Option<&mut SteerHook>) -> Vec<Vec<f
     cache
         .into_iter()
         .map(|l| {
-            let mut v = l.k.into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
-            v.extend(l.v.into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
+            let mut v =
+                l.k.into_data()
+                    .convert::<f32>()
+                    .try_into_vec::<f32>()
+                    .unwrap();
+            v.extend(
+                l.v.into_data()
+                    .convert::<f32>()
+                    .try_into_vec::<f32>()
+                    .unwrap(),
+            );
             v
         })
         .collect()
@@ -125,7 +150,8 @@ fn injections_change_only_what_they_should() {
             text_offset: text_offset(&model),
             ..Default::default()
         };
-        hook.add.insert(l, Tensor::<3>::ones([1, 9, w], &device) * 0.5);
+        hook.add
+            .insert(l, Tensor::<3>::ones([1, 9, w], &device) * 0.5);
         let steered = kv(&model, &obs, Some(&mut hook));
         for (layer, (s, p)) in steered.iter().zip(&plain).enumerate() {
             if layer < l {
@@ -141,7 +167,13 @@ fn injections_change_only_what_they_should() {
 fn blank_and_mask_prompts() {
     let (_, obs, _, _) = fixture();
     let blank = blank_prompt(&obs, 2);
-    let ids: Vec<i64> = blank.tokens.clone().into_data().convert::<i64>().try_into_vec().unwrap();
+    let ids: Vec<i64> = blank
+        .tokens
+        .clone()
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec()
+        .unwrap();
     // Sample 0 has 9 real tokens, sample 1 has 6: all but the last become BOS, padding stays.
     assert_eq!(&ids[..12], &[2, 2, 2, 2, 2, 2, 2, 2, 1018, 0, 0, 0]);
     assert_eq!(&ids[12..], &[2, 2, 2, 2, 2, 900, 0, 0, 0, 0, 0, 0]);
@@ -151,8 +183,19 @@ fn blank_and_mask_prompts() {
     let masked = mask_prompt(&obs);
     let m: Vec<bool> = masked.token_mask.into_data().try_into_vec().unwrap();
     assert!(m.iter().all(|x| !x));
-    let t: Vec<i64> = masked.tokens.into_data().convert::<i64>().try_into_vec().unwrap();
-    let t0: Vec<i64> = obs.tokens.clone().into_data().convert::<i64>().try_into_vec().unwrap();
+    let t: Vec<i64> = masked
+        .tokens
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec()
+        .unwrap();
+    let t0: Vec<i64> = obs
+        .tokens
+        .clone()
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec()
+        .unwrap();
     assert_eq!(t, t0);
 }
 
@@ -160,7 +203,13 @@ fn latent_of(model: &Pi0, obs: &Observation, task: &str) -> TextLatent {
     let mut hook = CaptureHook::text_slots(model);
     hook.add_batch(model, obs);
     let mask: Vec<bool> = obs.token_mask.clone().into_data().try_into_vec().unwrap();
-    let ids: Vec<i64> = obs.tokens.clone().into_data().convert::<i64>().try_into_vec().unwrap();
+    let ids: Vec<i64> = obs
+        .tokens
+        .clone()
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec()
+        .unwrap();
     let real = mask.iter().take(hook.len).filter(|m| **m).count();
     TextLatent {
         values: hook.mean(),
@@ -185,7 +234,10 @@ fn logit_lens_at_layer_zero_returns_the_prompt() {
     let one = first_sample(&obs);
     let latent = latent_of(&model, &one, "fixture prompt 0");
     let n = latent.meta.prompt_ids.len();
-    assert_eq!(decode_ids(&model, &latent, 0, n).unwrap(), latent.meta.prompt_ids);
+    assert_eq!(
+        decode_ids(&model, &latent, 0, n).unwrap(),
+        latent.meta.prompt_ids
+    );
     // Deeper layers give ids of the right length (what they are is the experiment).
     assert_eq!(decode_ids(&model, &latent, 2, n).unwrap().len(), n);
     assert!(decode_ids(&model, &latent, 3, n).is_err());
@@ -204,7 +256,10 @@ fn latents_round_trip_and_refuse_other_models() {
     let mut other = model.config.clone();
     other.vlm.width += 8;
     let err = a.check_fits(&other, &path_a).unwrap_err().to_string();
-    assert!(err.contains("a.safetensors") && err.contains("width"), "{err}");
+    assert!(
+        err.contains("a.safetensors") && err.contains("width"),
+        "{err}"
+    );
     let mut other = model.config.clone();
     other.chunk_size += 1;
     let err = a.check_fits(&other, &path_a).unwrap_err().to_string();
@@ -227,7 +282,10 @@ fn latents_round_trip_and_refuse_other_models() {
     };
     let plain = host(model.sample_actions(&obs, noise.clone(), None).actions);
     let mut half = Steerer::new(&model, tli(Alpha::Fixed { alpha: 0.5 }), 2).unwrap();
-    assert_eq!(host(half.sample(&model, &obs, noise.clone(), 0).actions), plain);
+    assert_eq!(
+        host(half.sample(&model, &obs, noise.clone(), 0).actions),
+        plain
+    );
     let mut start = Steerer::new(&model, tli(Alpha::PerCall { n: 24 }), 2).unwrap();
     let steered = host(start.sample(&model, &obs, noise.clone(), 0).actions);
     assert_eq!(start.calls, 1);
@@ -254,8 +312,18 @@ fn the_libero_ood_preset_matches_the_benchmark() {
     p.check_against(&shared().join("libero-ood")).unwrap();
     let t = p.find("put the wine bottle in the bowl").unwrap();
     assert_eq!((t.a, t.b, t.n), (14, 13, 12));
-    assert_eq!(p.find("put the bowl next to the plate on the stove").unwrap().n, 30);
+    assert_eq!(
+        p.find("put the bowl next to the plate on the stove")
+            .unwrap()
+            .n,
+        30
+    );
     assert!(p.find("put the bowl in the sink").is_err());
     let bad = "[[task]]\nprompt = \"x\"\nsuite = \"libero_goal_ood\"\na = 13\nb = 44\nn = 24\n";
-    assert!(OodPreset::from_toml_str(bad, "bad.toml").unwrap_err().to_string().contains("0..39"));
+    assert!(
+        OodPreset::from_toml_str(bad, "bad.toml")
+            .unwrap_err()
+            .to_string()
+            .contains("0..39")
+    );
 }

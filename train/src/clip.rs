@@ -39,9 +39,7 @@ impl ModuleVisitor for Scale<'_> {
 pub fn global_norm<M: Module>(module: &M, grads: &GradientsParams) -> f32 {
     let mut v = SquaredNorm { grads, sum: None };
     module.visit(&mut v);
-    v.sum
-        .map(|s| s.into_scalar::<f32>().sqrt())
-        .unwrap_or(0.0)
+    v.sum.map(|s| s.into_scalar::<f32>().sqrt()).unwrap_or(0.0)
 }
 
 /// Multiplies every gradient by `factor`.

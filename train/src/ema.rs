@@ -77,7 +77,13 @@ mod tests {
     use burn::tensor::Device;
 
     fn first_weight(m: &Pi0) -> Vec<f32> {
-        m.state_proj.weight.val().into_data().convert::<f32>().try_into_vec().unwrap()
+        m.state_proj
+            .weight
+            .val()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .unwrap()
     }
 
     #[test]
@@ -95,9 +101,15 @@ mod tests {
         let got = first_weight(&ema.model);
         for ((g, a), b) in got.iter().zip(&a).zip(&b) {
             let want = a * 0.9f32 + b * (1.0 - 0.9f64) as f32;
-            assert!((g - want).abs() <= 1e-7 * want.abs().max(1.0), "{g} vs {want}");
+            assert!(
+                (g - want).abs() <= 1e-7 * want.abs().max(1.0),
+                "{g} vs {want}"
+            );
         }
-        assert_eq!(ema.model.vision.post_layernorm.gamma.val().into_data(), vision_before);
+        assert_eq!(
+            ema.model.vision.post_layernorm.gamma.val().into_data(),
+            vision_before
+        );
     }
 
     struct AddOne;

@@ -60,8 +60,14 @@ fn draw_panel(
     }
     let (lo, hi) = ys
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(*y), b.max(*y)));
-    let (lo, hi) = if hi > lo { (lo, hi) } else { (lo * 0.9 - 1e-12, hi * 1.1 + 1e-12) };
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+            (a.min(*y), b.max(*y))
+        });
+    let (lo, hi) = if hi > lo {
+        (lo, hi)
+    } else {
+        (lo * 0.9 - 1e-12, hi * 1.1 + 1e-12)
+    };
     let mut builder = ChartBuilder::on(area);
     builder
         .caption(title, ("sans-serif", 20))
@@ -97,12 +103,18 @@ fn draw_panel(
         }};
     }
     if log {
-        finish!(builder
-            .build_cartesian_2d(x, (lo * 0.9..hi * 1.1).log_scale())
-            .map_err(|x| e(&x))?);
+        finish!(
+            builder
+                .build_cartesian_2d(x, (lo * 0.9..hi * 1.1).log_scale())
+                .map_err(|x| e(&x))?
+        );
     } else {
         let pad = (hi - lo) * 0.05;
-        finish!(builder.build_cartesian_2d(x, lo - pad..hi + pad).map_err(|x| e(&x))?);
+        finish!(
+            builder
+                .build_cartesian_2d(x, lo - pad..hi + pad)
+                .map_err(|x| e(&x))?
+        );
     }
     Ok(())
 }
@@ -111,21 +123,34 @@ fn draw_panel(
 pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
     register_font()?;
     let records = read_metrics(metrics)?;
-    let (mut loss, mut lr, mut val, mut mse) = (Series::new(), Series::new(), Series::new(), Series::new());
+    let (mut loss, mut lr, mut val, mut mse) =
+        (Series::new(), Series::new(), Series::new(), Series::new());
     for r in &records {
         match r {
-            Record::Train { step, loss: l, lr: r, .. } => {
+            Record::Train {
+                step,
+                loss: l,
+                lr: r,
+                ..
+            } => {
                 loss.push((*step as f64, *l));
                 lr.push((*step as f64, *r));
             }
-            Record::Val { step, loss: l, action_mse } => {
+            Record::Val {
+                step,
+                loss: l,
+                action_mse,
+            } => {
                 val.push((*step as f64, *l));
                 mse.push((*step as f64, *action_mse));
             }
         }
     }
     if loss.is_empty() {
-        return Err(TrainError::Mismatch(format!("{}: no training records", metrics.display())));
+        return Err(TrainError::Mismatch(format!(
+            "{}: no training records",
+            metrics.display()
+        )));
     }
     let x_max = records.iter().map(|r| r.step() as f64).fold(0.0, f64::max);
     let (w, h) = (1000u32, 900u32);
@@ -143,13 +168,33 @@ pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
             x_max,
         )
         .map_err(fail)?;
-        draw_panel(&panels[1], "sampled-action MSE (held out)", &[("held out", &mse, RED)], true, x_max)
-            .map_err(fail)?;
-        draw_panel(&panels[2], "learning rate", &[("lr", &lr, GREEN)], false, x_max).map_err(fail)?;
+        draw_panel(
+            &panels[1],
+            "sampled-action MSE (held out)",
+            &[("held out", &mse, RED)],
+            true,
+            x_max,
+        )
+        .map_err(fail)?;
+        draw_panel(
+            &panels[2],
+            "learning rate",
+            &[("lr", &lr, GREEN)],
+            false,
+            x_max,
+        )
+        .map_err(fail)?;
         root.present().map_err(|x| fail(format!("{x:?}")))?;
     }
     let tmp = pi0_model::checkpoint::temp_path(out);
-    image::save_buffer_with_format(&tmp, &buf, w, h, image::ColorType::Rgb8, image::ImageFormat::Png)
-        .map_err(|e| TrainError::Mismatch(format!("{}: {e}", out.display())))?;
+    image::save_buffer_with_format(
+        &tmp,
+        &buf,
+        w,
+        h,
+        image::ColorType::Rgb8,
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| TrainError::Mismatch(format!("{}: {e}", out.display())))?;
     std::fs::rename(&tmp, out).map_err(|e| TrainError::io(out, e))
 }

@@ -265,7 +265,10 @@ pub const BUILTIN: [(&str, &str); 4] = [
         "pi0_libero_lerobot",
         include_str!("../../configs/pi0_libero_lerobot.toml"),
     ),
-    ("pi0_libero_lora", include_str!("../../configs/pi0_libero_lora.toml")),
+    (
+        "pi0_libero_lora",
+        include_str!("../../configs/pi0_libero_lora.toml"),
+    ),
 ];
 
 impl Recipe {
@@ -285,15 +288,17 @@ impl Recipe {
     /// Loads `builtin:NAME` or a TOML file.
     pub fn load(spec: &str) -> Result<Self, TrainError> {
         if let Some(name) = spec.strip_prefix("builtin:") {
-            let (_, text) = BUILTIN.iter().find(|(n, _)| *n == name).ok_or_else(|| {
-                TrainError::Recipe {
-                    origin: spec.to_string(),
-                    message: format!(
-                        "no built-in recipe `{name}` (there are: {})",
-                        BUILTIN.map(|(n, _)| n).join(", ")
-                    ),
-                }
-            })?;
+            let (_, text) =
+                BUILTIN
+                    .iter()
+                    .find(|(n, _)| *n == name)
+                    .ok_or_else(|| TrainError::Recipe {
+                        origin: spec.to_string(),
+                        message: format!(
+                            "no built-in recipe `{name}` (there are: {})",
+                            BUILTIN.map(|(n, _)| n).join(", ")
+                        ),
+                    })?;
             return Self::from_toml_str(text, spec);
         }
         let path = Path::new(spec);
@@ -355,7 +360,8 @@ impl Recipe {
         if self.checkpoint.every == 0 || self.checkpoint.keep == 0 || self.train.log_every == 0 {
             return Err("checkpoint.every, checkpoint.keep and train.log_every must be ≥ 1".into());
         }
-        if self.validation.episodes > 0 && (self.validation.every == 0 || self.validation.batches == 0)
+        if self.validation.episodes > 0
+            && (self.validation.every == 0 || self.validation.batches == 0)
         {
             return Err("validation.every and validation.batches must be ≥ 1".into());
         }

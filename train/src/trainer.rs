@@ -15,9 +15,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
-use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use pi0_data::frames::{FeatureMapping, FrameStore};
 use pi0_data::loader::{Batch, HostBatch, Loader, LoaderConfig, Normalization};
@@ -25,7 +25,9 @@ use pi0_data::norm::{NormMode, NormStats, openpi_norm_stats_json, read_lerobot_s
 use pi0_data::synthetic::SyntheticSpec;
 use pi0_data::transforms::Augment;
 use pi0_data::{LeRobotDataset, compute_stats};
-use pi0_model::checkpoint::{CheckpointLayout, load_checkpoint, load_checkpoint_config, save_checkpoint};
+use pi0_model::checkpoint::{
+    CheckpointLayout, load_checkpoint, load_checkpoint_config, save_checkpoint,
+};
 use pi0_model::tokenizer::word_level_tokenizer;
 use pi0_model::{Pi0, Pi0Config, PromptTokenizer};
 use rand::SeedableRng;
@@ -108,10 +110,12 @@ pub struct Trainer {
     progress: bool,
 }
 
-const RNG_SCHEME: &str = "per sample: StdRng(mix(seed, sample_index)), sample_index = step × batch_size + i";
+const RNG_SCHEME: &str =
+    "per sample: StdRng(mix(seed, sample_index)), sample_index = step × batch_size + i";
 
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
-    let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    let mut z =
+        seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -121,7 +125,12 @@ fn mix(seed: u64, a: u64, b: u64) -> u64 {
 /// the run's sample stream, drawn on the host (so every backend sees the same values) from a
 /// generator per sample: the same sample gets the same draw however the stream is cut into
 /// micro-batches.
-pub fn noise_and_times(config: &Pi0Config, seed: u64, first: u64, b: usize) -> (Vec<f32>, Vec<f32>) {
+pub fn noise_and_times(
+    config: &Pi0Config,
+    seed: u64,
+    first: u64,
+    b: usize,
+) -> (Vec<f32>, Vec<f32>) {
     let per = config.chunk_size * config.max_action_dim;
     let mut noise = Vec::with_capacity(b * per);
     let mut times = Vec::with_capacity(b);
@@ -292,8 +301,13 @@ impl Trainer {
         };
 
         // Tokenizer.
-        let (tokenizer, tokenizer_json) =
-            build_tokenizer(&recipe, &ds, &config, init.as_deref(), resume_from.as_ref().map(|(_, d)| d.as_path()))?;
+        let (tokenizer, tokenizer_json) = build_tokenizer(
+            &recipe,
+            &ds,
+            &config,
+            init.as_deref(),
+            resume_from.as_ref().map(|(_, d)| d.as_path()),
+        )?;
 
         // Loaders.
         let micro = recipe.micro_batch();
@@ -357,7 +371,8 @@ impl Trainer {
         let mut ema = recipe.train.ema_decay.map(|d| Ema::new(&model, d));
         let mut step = 0;
         if let (Some((s, dir)), Some(st)) = (&resume_from, &state) {
-            let bad = |what: &str, e: String| TrainError::checkpoint(&dir.join("state").join(what), e);
+            let bad =
+                |what: &str, e: String| TrainError::checkpoint(&dir.join("state").join(what), e);
             model = model
                 .try_load_file(dir.join("state/model.bpk"))
                 .map_err(|e| bad("model.bpk", e.to_string()))?;
@@ -372,7 +387,10 @@ impl Trainer {
                     .map_err(|e| bad("ema.bpk", e.to_string()))?;
             }
             if st.loader_step != s * recipe.train.grad_accum as u64 {
-                return Err(TrainError::checkpoint(dir, "loader position does not match the step"));
+                return Err(TrainError::checkpoint(
+                    dir,
+                    "loader position does not match the step",
+                ));
             }
             step = *s;
             for _ in 0..step {
@@ -447,10 +465,18 @@ impl Trainer {
         };
         let step = self.step + 1;
         if !loss.is_finite() {
-            return Err(TrainError::Diverged { step, what: "loss", value: loss });
+            return Err(TrainError::Diverged {
+                step,
+                what: "loss",
+                value: loss,
+            });
         }
         if !grad_norm.is_finite() {
-            return Err(TrainError::Diverged { step, what: "gradient norm", value: grad_norm });
+            return Err(TrainError::Diverged {
+                step,
+                what: "gradient norm",
+                value: grad_norm,
+            });
         }
         let lr = self.schedule.step();
         let lr_base = lr.base();
@@ -459,7 +485,11 @@ impl Trainer {
             ema.update(&self.model);
         }
         self.step = step;
-        Ok(StepStats { loss, grad_norm, lr: lr_base })
+        Ok(StepStats {
+            loss,
+            grad_norm,
+            lr: lr_base,
+        })
     }
 
     /// The weights used for inference: EMA when enabled, LoRA merged, without autodiff.
@@ -468,7 +498,11 @@ impl Trainer {
             Some(e) => e.model.clone(),
             None => self.model.valid(),
         };
-        if self.recipe.lora.is_some() { m.materialize() } else { m }
+        if self.recipe.lora.is_some() {
+            m.materialize()
+        } else {
+            m
+        }
     }
 
     /// Mean loss at fixed noise/times and sampled-action MSE on the held-out episodes.
@@ -494,9 +528,15 @@ impl Trainer {
         let real_dims = self.loader_action_dims();
         for i in 0..batches {
             let hb = loader.load_batch(i as u64)?;
-            let batch = hb.to_batch(&self.tokenizer, c.tokenizer_max_length, c.vision.image_size, &device)?;
+            let batch = hb.to_batch(
+                &self.tokenizer,
+                c.tokenizer_max_length,
+                c.vision.image_size,
+                &device,
+            )?;
             let b = hb.frames.len();
-            let (noise, times) = noise_and_times(c, self.recipe.train.seed ^ 0xFA11, (i * b) as u64, b);
+            let (noise, times) =
+                noise_and_times(c, self.recipe.train.seed ^ 0xFA11, (i * b) as u64, b);
             let noise = Tensor::<3>::from_data(
                 TensorData::new(noise, [b, c.chunk_size, c.max_action_dim]),
                 &device,
@@ -523,7 +563,8 @@ impl Trainer {
         save_checkpoint_dir(&root, self.step, self.recipe.checkpoint.keep, |dir| {
             let export = self.inference_model();
             save_checkpoint(&export, &dir.join("model.safetensors"), layout)?;
-            let write = |name: &str, text: &str| io(std::fs::write(dir.join(name), text), &dir.join(name));
+            let write =
+                |name: &str, text: &str| io(std::fs::write(dir.join(name), text), &dir.join(name));
             write("pi0.toml", &export.config.to_toml_string())?;
             write("tokenizer.json", &self.tokenizer_json)?;
             write("norm_stats.json", &openpi_norm_stats_json(&self.norm_stats))?;
@@ -572,8 +613,16 @@ impl Trainer {
         if self.step == 0
             && let Some((loss, mse)) = self.validate()?
         {
-            bar.suspend(|| tracing::info!("before training: validation loss {loss:.4}, sampled-action MSE {mse:.4}"));
-            log.write(&Record::Val { step: 0, loss, action_mse: mse })?;
+            bar.suspend(|| {
+                tracing::info!(
+                    "before training: validation loss {loss:.4}, sampled-action MSE {mse:.4}"
+                )
+            });
+            log.write(&Record::Val {
+                step: 0,
+                loss,
+                action_mse: mse,
+            })?;
         }
         while self.step < total {
             let mut micro = Vec::with_capacity(accum as usize);
@@ -589,7 +638,10 @@ impl Trainer {
             window_norm += s.grad_norm as f64;
             window_n += 1;
             bar.set_position(self.step);
-            bar.set_message(format!("loss {:.4}  lr {:.2e}  |g| {:.3}", s.loss, s.lr, s.grad_norm));
+            bar.set_message(format!(
+                "loss {:.4}  lr {:.2e}  |g| {:.3}",
+                s.loss, s.lr, s.grad_norm
+            ));
             if self.step % self.recipe.train.log_every == 0 || self.step == total {
                 let secs = window_start.elapsed().as_secs_f64();
                 let rec = Record::Train {
@@ -615,11 +667,21 @@ impl Trainer {
                 window_start = Instant::now();
             }
             let v = &self.recipe.validation;
-            if v.episodes > 0 && (self.step % v.every == 0 || self.step == total)
+            if v.episodes > 0
+                && (self.step % v.every == 0 || self.step == total)
                 && let Some((loss, mse)) = self.validate()?
             {
-                bar.suspend(|| tracing::info!("step {}: validation loss {loss:.4}, sampled-action MSE {mse:.4}", self.step));
-                log.write(&Record::Val { step: self.step, loss, action_mse: mse })?;
+                bar.suspend(|| {
+                    tracing::info!(
+                        "step {}: validation loss {loss:.4}, sampled-action MSE {mse:.4}",
+                        self.step
+                    )
+                });
+                log.write(&Record::Val {
+                    step: self.step,
+                    loss,
+                    action_mse: mse,
+                })?;
             }
             if self.step % self.recipe.checkpoint.every == 0 || self.step == total {
                 let dir = self.save()?;
@@ -726,21 +788,32 @@ fn dataset_norm_stats(
     };
     let pick = |file: &Option<BTreeMap<String, NormStats>>| {
         let f = file.as_ref()?;
-        Some((f.get(&mapping.state)?.clone(), f.get(&mapping.actions)?.clone()))
+        Some((
+            f.get(&mapping.state)?.clone(),
+            f.get(&mapping.actions)?.clone(),
+        ))
     };
     let (state, actions) = match pick(&from_file) {
         Some(sa) => sa,
         None => {
             let s = compute_stats(ds)?;
             let get = |k: &str| {
-                s.get(k).map(|v| NormStats::from_stats(&v.0)).ok_or_else(|| {
-                    TrainError::Mismatch(format!("dataset {}: no statistics for `{k}`", ds.root.display()))
-                })
+                s.get(k)
+                    .map(|v| NormStats::from_stats(&v.0))
+                    .ok_or_else(|| {
+                        TrainError::Mismatch(format!(
+                            "dataset {}: no statistics for `{k}`",
+                            ds.root.display()
+                        ))
+                    })
             };
             (get(&mapping.state)?, get(&mapping.actions)?)
         }
     };
-    Ok(BTreeMap::from([("state".to_string(), state), ("actions".to_string(), actions)]))
+    Ok(BTreeMap::from([
+        ("state".to_string(), state),
+        ("actions".to_string(), actions),
+    ]))
 }
 
 fn build_tokenizer(
@@ -759,16 +832,18 @@ fn build_tokenizer(
     if let Some(dir) = resume {
         return from_file(&dir.join("tokenizer.json"));
     }
-    let choice = recipe.data.tokenizer.clone().unwrap_or_else(|| {
-        match init {
-            Some(d) if d.join("tokenizer.json").exists() => "init".into(),
-            _ => "words".into(),
-        }
+    let choice = recipe.data.tokenizer.clone().unwrap_or_else(|| match init {
+        Some(d) if d.join("tokenizer.json").exists() => "init".into(),
+        _ => "words".into(),
     });
     match choice.as_str() {
         "words" => {
             let cleaned: Vec<String> = ds.tasks.iter().map(|t| PromptTokenizer::clean(t)).collect();
-            let mut words: Vec<&str> = cleaned.iter().flat_map(|t| t.split(' ')).filter(|w| !w.is_empty()).collect();
+            let mut words: Vec<&str> = cleaned
+                .iter()
+                .flat_map(|t| t.split(' '))
+                .filter(|w| !w.is_empty())
+                .collect();
             words.sort();
             words.dedup();
             if words.len() + 5 > config.vlm.vocab_size {

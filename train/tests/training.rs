@@ -64,7 +64,12 @@ fn weights<M: Module>(m: &M) -> BTreeMap<String, Vec<f32>> {
             self.0.pop();
         }
         fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            let v = p.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+            let v = p
+                .val()
+                .into_data()
+                .convert::<f32>()
+                .try_to_vec::<f32>()
+                .unwrap();
             self.1.insert(self.0.join("."), v);
         }
     }
@@ -87,7 +92,10 @@ fn the_tiny_model_learns_the_synthetic_task() {
     let (loss, mse) = t.validate().unwrap().unwrap();
     eprintln!("held out: loss {loss0:.4} → {loss:.4}, sampled-action MSE {mse0:.4} → {mse:.4}");
     assert_eq!(summary.steps, 1000);
-    assert!(loss0 > 0.5 && mse0 > 0.5, "an untrained model should not fit: {loss0} {mse0}");
+    assert!(
+        loss0 > 0.5 && mse0 > 0.5,
+        "an untrained model should not fit: {loss0} {mse0}"
+    );
     assert!(loss < 0.08, "held-out loss {loss}");
     assert!(mse < 0.05, "held-out sampled-action MSE {mse}");
     // The exported checkpoint is what `pi0 sample` loads, and gives the same model.
@@ -98,13 +106,20 @@ fn the_tiny_model_learns_the_synthetic_task() {
     assert_eq!(weights(&loaded), weights(&t.inference_model()));
     assert!(ckpt.join("tokenizer.json").exists() && ckpt.join("norm_stats.json").exists());
     let metrics = pi0_train::metrics::read_metrics(&dir.join("metrics.jsonl")).unwrap();
-    assert_eq!(metrics.iter().filter(|r| matches!(r, pi0_train::metrics::Record::Val { .. })).count(), 2);
+    assert_eq!(
+        metrics
+            .iter()
+            .filter(|r| matches!(r, pi0_train::metrics::Record::Val { .. }))
+            .count(),
+        2
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn check_resume_is_exact(device: Device, name: &str) {
     let straight = temp_dir(&format!("straight-{name}"));
-    let mut t = Trainer::prepare(quick_recipe(6), options(&straight, false, device.clone())).unwrap();
+    let mut t =
+        Trainer::prepare(quick_recipe(6), options(&straight, false, device.clone())).unwrap();
     t.run().unwrap();
 
     let split = temp_dir(&format!("split-{name}"));
@@ -121,23 +136,40 @@ fn check_resume_is_exact(device: Device, name: &str) {
     let b = split.join("checkpoints/step_00000006");
     // The trained module and the EMA, as Burn records, are byte-identical.
     for file in ["state/model.bpk", "state/ema.bpk"] {
-        assert!(read(&a.join(file)) == read(&b.join(file)), "{name}: {file} differs after resuming");
+        assert!(
+            read(&a.join(file)) == read(&b.join(file)),
+            "{name}: {file} differs after resuming"
+        );
     }
     // The export holds the same tensors (the file's header order may differ).
     let load = |d: &Path| {
-        let (m, _) = pi0_model::checkpoint::load_pretrained(d, &Device::flex(), burn::tensor::DType::F32).unwrap();
+        let (m, _) =
+            pi0_model::checkpoint::load_pretrained(d, &Device::flex(), burn::tensor::DType::F32)
+                .unwrap();
         weights(&m)
     };
-    assert!(load(&a) == load(&b), "{name}: exported weights differ after resuming");
+    assert!(
+        load(&a) == load(&b),
+        "{name}: exported weights differ after resuming"
+    );
     // The optimiser states (whose record order follows a hash map) act identically: one more
     // step from each gives the same weights.
     for run in [&straight, &split] {
         let mut opts = options(run, true, device.clone());
         opts.steps = Some(7);
-        Trainer::prepare(quick_recipe(3), opts).unwrap().run().unwrap();
+        Trainer::prepare(quick_recipe(3), opts)
+            .unwrap()
+            .run()
+            .unwrap();
     }
-    let (a, b) = (straight.join("checkpoints/step_00000007"), split.join("checkpoints/step_00000007"));
-    assert!(read(&a.join("state/model.bpk")) == read(&b.join("state/model.bpk")), "{name}: optimiser states differ");
+    let (a, b) = (
+        straight.join("checkpoints/step_00000007"),
+        split.join("checkpoints/step_00000007"),
+    );
+    assert!(
+        read(&a.join("state/model.bpk")) == read(&b.join("state/model.bpk")),
+        "{name}: optimiser states differ"
+    );
     // One metrics line per step, none repeated.
     let steps: Vec<u64> = pi0_train::metrics::read_metrics(&split.join("metrics.jsonl"))
         .unwrap()
@@ -176,7 +208,9 @@ fn an_interrupted_save_leaves_the_previous_checkpoint_loadable() {
     std::fs::write(torn.join("model.safetensors"), &whole[..whole.len() / 2]).unwrap();
     // So is a step folder without its train_state.json (the state is written last).
     std::fs::create_dir_all(dir.join("checkpoints/step_00000009")).unwrap();
-    let (step, latest) = latest_checkpoint(&dir.join("checkpoints")).unwrap().unwrap();
+    let (step, latest) = latest_checkpoint(&dir.join("checkpoints"))
+        .unwrap()
+        .unwrap();
     assert_eq!(step, 3);
     pi0_model::checkpoint::load_pretrained(&latest, &Device::flex(), burn::tensor::DType::F32)
         .unwrap();
@@ -185,8 +219,15 @@ fn an_interrupted_save_leaves_the_previous_checkpoint_loadable() {
     let mut t = Trainer::prepare(quick_recipe(3), opts).unwrap();
     assert_eq!(t.step, 3);
     t.run().unwrap();
-    assert!(!torn.exists(), "temporary folders of interrupted saves are cleaned up");
-    let steps: Vec<u64> = list_checkpoints(&dir.join("checkpoints")).unwrap().iter().map(|c| c.0).collect();
+    assert!(
+        !torn.exists(),
+        "temporary folders of interrupted saves are cleaned up"
+    );
+    let steps: Vec<u64> = list_checkpoints(&dir.join("checkpoints"))
+        .unwrap()
+        .iter()
+        .map(|c| c.0)
+        .collect();
     assert_eq!(steps, [3, 6]);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -199,7 +240,11 @@ fn keep_last_k_checkpoints() {
     r.checkpoint.keep = 2;
     let mut t = Trainer::prepare(r, options(&dir, false, Device::flex())).unwrap();
     t.run().unwrap();
-    let steps: Vec<u64> = list_checkpoints(&dir.join("checkpoints")).unwrap().iter().map(|c| c.0).collect();
+    let steps: Vec<u64> = list_checkpoints(&dir.join("checkpoints"))
+        .unwrap()
+        .iter()
+        .map(|c| c.0)
+        .collect();
     assert_eq!(steps, [6, 7]);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -218,7 +263,10 @@ fn lora_trains_only_the_adapters() {
     let before = weights(&t.model);
     t.run().unwrap();
     let after = weights(&t.model);
-    assert_eq!(before.keys().collect::<Vec<_>>(), after.keys().collect::<Vec<_>>());
+    assert_eq!(
+        before.keys().collect::<Vec<_>>(),
+        after.keys().collect::<Vec<_>>()
+    );
     let mut adapters = 0;
     for (path, b) in &before {
         let a = &after[path];
@@ -261,21 +309,34 @@ fn freezing_the_vlm_trains_only_the_expert_and_heads() {
     t.run().unwrap();
     let after = weights(&t.model);
     for (path, b) in &before {
-        let frozen = ["vision.", "projector.", "vlm."].iter().any(|p| path.starts_with(p));
+        let frozen = ["vision.", "projector.", "vlm."]
+            .iter()
+            .any(|p| path.starts_with(p));
         if frozen {
             assert!(&after[path] == b, "{path} changed");
         }
     }
-    assert!(after["expert.layers.0.mlp.gate_proj.weight"] != before["expert.layers.0.mlp.gate_proj.weight"]);
+    assert!(
+        after["expert.layers.0.mlp.gate_proj.weight"]
+            != before["expert.layers.0.mlp.gate_proj.weight"]
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn bad_input_is_refused_before_any_step() {
     // An unknown recipe field names itself.
-    let text = Recipe::load("builtin:tiny").unwrap().to_toml_string().replace("[optim]", "[optim]\nmomentum = 0.9");
-    let err = Recipe::from_toml_str(&text, "bad.toml").unwrap_err().to_string();
-    assert!(err.contains("bad.toml") && err.contains("momentum"), "{err}");
+    let text = Recipe::load("builtin:tiny")
+        .unwrap()
+        .to_toml_string()
+        .replace("[optim]", "[optim]\nmomentum = 0.9");
+    let err = Recipe::from_toml_str(&text, "bad.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("bad.toml") && err.contains("momentum"),
+        "{err}"
+    );
     // A schedule that cannot work.
     let mut r = quick_recipe(3);
     r.schedule.decay_steps = 1;
@@ -311,7 +372,10 @@ fn bad_input_is_refused_before_any_step() {
     let mut opts = options(&dir.join("second"), false, Device::flex());
     opts.init = Some(run.join("checkpoints/step_00000001"));
     let err = Trainer::prepare(r, opts).err().unwrap().to_string();
-    assert!(err.contains("model.safetensors") && err.contains("shape"), "{err}");
+    assert!(
+        err.contains("model.safetensors") && err.contains("shape"),
+        "{err}"
+    );
     assert!(!dir.join("second/checkpoints").exists());
 
     // An existing run is not overwritten without --resume; a changed recipe is refused on it.
@@ -371,7 +435,12 @@ fn init_starts_from_a_checkpoint() {
     opts.init = Some(ckpt.clone());
     let t = Trainer::prepare(r, opts).unwrap();
     let (saved, _) =
-        pi0_model::checkpoint::load_pretrained(&ckpt, &Device::flex(), burn::tensor::DType::F32).unwrap();
-    assert_eq!(weights(&t.model), weights(&saved), "the run starts from the checkpoint's weights");
+        pi0_model::checkpoint::load_pretrained(&ckpt, &Device::flex(), burn::tensor::DType::F32)
+            .unwrap();
+    assert_eq!(
+        weights(&t.model),
+        weights(&saved),
+        "the run starts from the checkpoint's weights"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
