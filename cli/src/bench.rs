@@ -233,19 +233,16 @@ pub fn run(args: Args) -> anyhow::Result<i32> {
         result.insert("train_times_s".into(), json!(times));
 
         // A whole optimiser step as `pi0 train` runs it: forward, backward, global-norm
-        // clipping, AdamW (openpi's pi0_libero settings).
+        // clipping, AdamW, with the pi0_libero recipe's settings.
+        let recipe = pi0_train::Recipe::load("builtin:pi0_libero")?;
+        let clip = recipe.optim.clip_norm.expect("pi0_libero clips");
         let mut model = pi0_train::param_ids::with_stable_ids(ad_model);
-        let mut optim = burn::optim::AdamWConfig::new()
-            .with_beta_1(0.9)
-            .with_beta_2(0.95)
-            .with_epsilon(1e-8)
-            .with_weight_decay(1e-10)
-            .init();
+        let mut optim = recipe.optim.adamw();
         let times = time_runs(args.warmup, args.runs, || {
             let (loss, mut grads) =
                 pi0_train::trainer::gradients(&model, &obs, actions.clone(), noise.clone(), &time);
-            pi0_train::clip::clip_global_norm(&model, &mut grads, 1.0);
-            model = optim.step(2.5e-5, model.clone(), grads);
+            pi0_train::clip::clip_global_norm(&model, &mut grads, clip);
+            model = optim.step(recipe.schedule.peak_lr, model.clone(), grads);
             loss
         });
         result.insert("train_step_median_s".into(), json!(median(times.clone())));

@@ -77,19 +77,6 @@ pub struct DecodeArgs {
     backend: BackendArgs,
 }
 
-fn mapping(name: &str, cameras: usize) -> anyhow::Result<FeatureMapping> {
-    let mut m = match name {
-        "libero" => FeatureMapping::libero(),
-        "libero_openpi" => FeatureMapping::libero_openpi(),
-        other => anyhow::bail!("--mapping {other}: expected libero or libero_openpi"),
-    };
-    while m.cameras.len() > cameras && m.cameras.last().is_some_and(Option::is_none) {
-        m.cameras.pop();
-    }
-    m.cameras.resize(cameras, None);
-    Ok(m)
-}
-
 /// Runs a steering command.
 pub fn run(command: Command) -> anyhow::Result<i32> {
     match command {
@@ -119,7 +106,7 @@ pub fn run(command: Command) -> anyhow::Result<i32> {
                 &model,
                 &tok,
                 &a.dataset,
-                &mapping(&a.mapping, c.num_cameras)?,
+                &FeatureMapping::preset(&a.mapping)?.with_slots(c.num_cameras)?,
                 &spec,
                 &device,
             )?;

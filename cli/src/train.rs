@@ -11,8 +11,9 @@ use crate::BackendArgs;
 #[derive(clap::Args)]
 pub struct Args {
     /// A recipe TOML, or `builtin:NAME` (tiny, pi0_libero, pi0_libero_lerobot, pi0_libero_lora).
-    #[arg(long, default_value = "builtin:tiny")]
-    recipe: String,
+    /// Default: the run's own recipe with --resume, else builtin:tiny.
+    #[arg(long)]
+    recipe: Option<String>,
     /// Run folder (checkpoints, metrics.jsonl, the generated dataset of builtin:synthetic).
     #[arg(long, default_value = "runs/tiny")]
     run: PathBuf,
@@ -28,7 +29,7 @@ pub struct Args {
     /// Total optimiser steps, overriding the recipe's (e.g. to extend a finished run).
     #[arg(long)]
     steps: Option<u64>,
-    /// Print the parsed recipe and exit.
+    /// Print the parsed recipe (`--recipe`, default builtin:tiny) and exit.
     #[arg(long)]
     print_recipe: bool,
     #[command(flatten)]
@@ -37,18 +38,13 @@ pub struct Args {
 
 /// Runs training and prints a one-line JSON summary.
 pub fn run(args: Args) -> anyhow::Result<i32> {
-    let mut recipe = Recipe::load(&args.recipe)?;
-    if args.resume && args.recipe == "builtin:tiny" {
-        // With --resume and no recipe given, the checkpoint's own recipe is used.
-        if let Some((_, dir)) =
-            pi0_train::checkpoint::latest_checkpoint(&args.run.join("checkpoints"))?
-        {
-            let state = pi0_train::checkpoint::read_train_state(&dir)?;
-            recipe = Recipe::from_toml_str(&state.recipe, &dir.display().to_string())?;
-        }
-    }
+    let recipe = args.recipe.as_deref().map(Recipe::load).transpose()?;
     if args.print_recipe {
-        print!("{}", recipe.to_toml_string());
+        let shown = match &recipe {
+            Some(r) => r.clone(),
+            None => Recipe::load("builtin:tiny")?,
+        };
+        print!("{}", shown.to_toml_string());
         return Ok(0);
     }
     let opts = RunOptions {

@@ -37,6 +37,31 @@ impl FeatureMapping {
         }
     }
 
+    /// A layout by name: `libero` or `libero_openpi`.
+    pub fn preset(name: &str) -> Result<Self, DataError> {
+        match name {
+            "libero" => Ok(Self::libero()),
+            "libero_openpi" => Ok(Self::libero_openpi()),
+            other => Err(DataError::Unsupported(format!(
+                "feature mapping `{other}`: expected libero or libero_openpi"
+            ))),
+        }
+    }
+
+    /// The mapping fitted to a model with `slots` camera slots: trailing missing cameras are
+    /// dropped or added; dropping a named camera is an error.
+    pub fn with_slots(mut self, slots: usize) -> Result<Self, DataError> {
+        while self.cameras.len() > slots {
+            if let Some(Some(cam)) = self.cameras.pop() {
+                return Err(DataError::Unsupported(format!(
+                    "the model has {slots} camera slots but the feature mapping needs camera `{cam}`"
+                )));
+            }
+        }
+        self.cameras.resize(slots, None);
+        Ok(self)
+    }
+
     /// openpi's LIBERO layout (`physical-intelligence/libero`, v2.1): `image`, `wrist_image`,
     /// `state`, `actions`.
     pub fn libero_openpi() -> Self {

@@ -95,6 +95,20 @@ impl LoaderConfig {
     }
 }
 
+impl LoaderConfig {
+    /// [`LoaderConfig::pi0_libero`] shaped for `model`: its chunk length, image side and padded
+    /// state/action widths.
+    pub fn for_model(model: &pi0_model::Pi0Config, batch_size: usize, seed: u64) -> Self {
+        Self {
+            horizon: model.chunk_size,
+            image_size: model.vision.image_size as u32,
+            state_dim: model.max_state_dim,
+            action_dim: model.max_action_dim,
+            ..Self::pi0_libero(batch_size, seed, false)
+        }
+    }
+}
+
 /// One batch on the host, in the model's layout.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HostBatch {
@@ -190,8 +204,8 @@ pub struct Loader {
     config: LoaderConfig,
 }
 
-fn mix(seed: u64, a: u64, b: u64) -> u64 {
-    // SplitMix64-style mixing of the seed with two counters.
+/// SplitMix64-style mixing of a seed with two counters: the seed of one independent draw.
+pub fn mix(seed: u64, a: u64, b: u64) -> u64 {
     let mut z =
         seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);

@@ -103,6 +103,16 @@ pub fn param_infos<M: Module>(module: &M) -> Vec<ParamInfo> {
     v.out
 }
 
+/// FNV-1a 64 of `bytes`: a short stable hash for parameter paths and config texts.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
 /// A tensor copied to the host: shape and row-major values.
 #[derive(Debug, Clone)]
 pub struct HostValues {

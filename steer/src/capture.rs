@@ -154,11 +154,7 @@ pub fn collect_latent(
             spec.task, spec.frames.0, spec.frames.1
         )));
     }
-    let mut lc = LoaderConfig::pi0_libero(spec.batch_size.max(1), 0, false);
-    lc.horizon = c.chunk_size;
-    lc.image_size = c.vision.image_size as u32;
-    lc.state_dim = c.max_state_dim;
-    lc.action_dim = c.max_action_dim;
+    let mut lc = LoaderConfig::for_model(c, spec.batch_size.max(1), 0);
     lc.augment = vec![None; mapping.cameras.len()];
     let loader = Loader::new(Arc::new(store), lc)?;
     let mut hook = if spec.all_positions {

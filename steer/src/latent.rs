@@ -47,11 +47,7 @@ pub struct TextLatent {
 
 /// A short stable hash of a model config (its TOML text, FNV-1a 64).
 pub fn config_hash(config: &Pi0Config) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in config.to_toml_string().bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
+    let h = pi0_model::params::fnv1a64(config.to_toml_string().as_bytes());
     format!("{h:016x}")
 }
 

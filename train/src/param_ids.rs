@@ -7,12 +7,7 @@ use burn::tensor::Tensor;
 
 /// FNV-1a 64 of the dotted parameter path.
 pub fn path_id(path: &str) -> ParamId {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in path.bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    ParamId::from(h)
+    ParamId::from(pi0_model::params::fnv1a64(path.as_bytes()))
 }
 
 struct StableIds {

@@ -7,6 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
+use pi0_model::CheckpointLayout;
 use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
@@ -105,6 +106,19 @@ pub struct OptimSection {
     /// Clip the global gradient norm to this value; none when absent.
     #[serde(default)]
     pub clip_norm: Option<f32>,
+}
+
+impl OptimSection {
+    /// Burn's AdamW with these settings (ε and weight decay always explicit: Burn's defaults
+    /// differ from openpi's). Clipping is not part of it: see [`crate::clip`].
+    pub fn adamw(&self) -> burn::optim::ModuleOptimizer {
+        burn::optim::AdamWConfig::new()
+            .with_beta_1(self.beta1)
+            .with_beta_2(self.beta2)
+            .with_epsilon(self.eps)
+            .with_weight_decay(self.weight_decay)
+            .init()
+    }
 }
 
 /// Linear warmup then cosine decay, as optax's `warmup_cosine_decay_schedule`.
@@ -324,7 +338,7 @@ impl Recipe {
                 d.batch_size
             ));
         }
-        if !["libero", "libero_openpi"].contains(&d.mapping.as_str()) {
+        if pi0_data::frames::FeatureMapping::preset(&d.mapping).is_err() {
             return Err(format!(
                 "data.mapping `{}`: expected libero or libero_openpi",
                 d.mapping
@@ -336,7 +350,13 @@ impl Recipe {
                 d.normalization
             ));
         }
-        if !["lerobot", "openpi", "lerobot_legacy"].contains(&self.checkpoint.layout.as_str()) {
+        if self
+            .checkpoint
+            .layout
+            .replace('_', "-")
+            .parse::<CheckpointLayout>()
+            .is_err()
+        {
             return Err(format!(
                 "checkpoint.layout `{}`: expected lerobot, openpi or lerobot_legacy",
                 self.checkpoint.layout
@@ -374,6 +394,15 @@ impl Recipe {
             return Err("model: give either preset or config, not both".into());
         }
         Ok(())
+    }
+
+    /// The key layout of exported checkpoints (`lerobot_legacy` and `lerobot-legacy` alike).
+    pub fn checkpoint_layout(&self) -> CheckpointLayout {
+        self.checkpoint
+            .layout
+            .replace('_', "-")
+            .parse()
+            .expect("validated when the recipe was read")
     }
 
     /// Micro-batch size.

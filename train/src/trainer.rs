@@ -17,17 +17,15 @@ use std::time::Instant;
 
 use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use pi0_data::frames::{FeatureMapping, FrameStore};
-use pi0_data::loader::{Batch, HostBatch, Loader, LoaderConfig, Normalization};
+use pi0_data::loader::{Batch, HostBatch, Loader, LoaderConfig, Normalization, mix};
 use pi0_data::norm::{NormMode, NormStats, openpi_norm_stats_json, read_lerobot_stats};
 use pi0_data::synthetic::SyntheticSpec;
 use pi0_data::transforms::Augment;
 use pi0_data::{LeRobotDataset, compute_stats};
-use pi0_model::checkpoint::{
-    CheckpointLayout, load_checkpoint, load_checkpoint_config, save_checkpoint,
-};
+use pi0_model::checkpoint::{load_checkpoint, load_checkpoint_config, save_checkpoint};
 use pi0_model::tokenizer::word_level_tokenizer;
 use pi0_model::{Pi0, Pi0Config, PromptTokenizer};
 use rand::SeedableRng;
@@ -113,14 +111,6 @@ pub struct Trainer {
 const RNG_SCHEME: &str =
     "per sample: StdRng(mix(seed, sample_index)), sample_index = step × batch_size + i";
 
-fn mix(seed: u64, a: u64, b: u64) -> u64 {
-    let mut z =
-        seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// Noise `[b, h, a]` and flow times for `b` consecutive samples starting at sample `first` of
 /// the run's sample stream, drawn on the host (so every backend sees the same values) from a
 /// generator per sample: the same sample gets the same draw however the stream is cut into
@@ -163,41 +153,19 @@ pub fn gradients(
     (value, GradientsParams::from_grads(loss.backward(), model))
 }
 
-fn layout_of(name: &str) -> CheckpointLayout {
-    match name {
-        "openpi" => CheckpointLayout::OpenPi,
-        "lerobot_legacy" => CheckpointLayout::LeRobotLegacy,
-        _ => CheckpointLayout::LeRobot,
-    }
-}
-
-/// The model's camera slots from the recipe's mapping: trailing missing slots are dropped or
-/// added to match `num_cameras`; dropping a named camera is an error.
-fn camera_mapping(name: &str, num_cameras: usize) -> Result<FeatureMapping, TrainError> {
-    let mut m = if name == "libero_openpi" {
-        FeatureMapping::libero_openpi()
-    } else {
-        FeatureMapping::libero()
-    };
-    while m.cameras.len() > num_cameras {
-        if let Some(Some(cam)) = m.cameras.pop() {
-            return Err(TrainError::Mismatch(format!(
-                "the model has {num_cameras} camera slots but mapping `{name}` needs camera `{cam}`"
-            )));
-        }
-    }
-    m.cameras.resize(num_cameras, None);
-    Ok(m)
-}
-
 fn io<T>(r: std::io::Result<T>, path: &Path) -> Result<T, TrainError> {
     r.map_err(|e| TrainError::io(path, e))
 }
 
 impl Trainer {
     /// Builds everything a run needs and checks recipe, dataset, model and checkpoints
-    /// against each other before any step runs.
-    pub fn prepare(recipe: Recipe, opts: RunOptions) -> Result<Self, TrainError> {
+    /// against each other before any step runs. Without a recipe a resumed run continues with
+    /// its own, and a new run uses the built-in `tiny`.
+    pub fn prepare(
+        recipe: impl Into<Option<Recipe>>,
+        opts: RunOptions,
+    ) -> Result<Self, TrainError> {
+        let recipe: Option<Recipe> = recipe.into();
         let ckpt_root = opts.run_dir.join("checkpoints");
         let resume_from = if opts.resume {
             latest_checkpoint(&ckpt_root)?
@@ -214,10 +182,10 @@ impl Trainer {
             Some((_, dir)) => Some(read_train_state(dir)?),
             None => None,
         };
-        let mut recipe = match &state {
-            Some(s) => {
+        let mut recipe = match (&state, recipe) {
+            (Some(s), given) => {
                 let stored = Recipe::from_toml_str(&s.recipe, "the checkpoint's train_state.json")?;
-                let mut given = recipe.clone();
+                let mut given = given.unwrap_or_else(|| stored.clone());
                 given.train.steps = stored.train.steps;
                 if given != stored {
                     return Err(TrainError::Mismatch(format!(
@@ -227,7 +195,8 @@ impl Trainer {
                 }
                 stored
             }
-            None => recipe,
+            (None, Some(given)) => given,
+            (None, None) => Recipe::load("builtin:tiny")?,
         };
         if let Some(steps) = opts.steps {
             recipe.train.steps = steps;
@@ -250,7 +219,10 @@ impl Trainer {
                 Pi0Config::from_toml_str(&text, &path.display().to_string())?
             }
             (None, m) => match (&m.preset, &init) {
-                (Some(p), _) => preset(p)?,
+                (Some(p), _) => Pi0Config::preset(p).map_err(|e| TrainError::Recipe {
+                    origin: "model.preset".into(),
+                    message: e.to_string(),
+                })?,
                 (None, Some(dir)) => load_checkpoint_config(dir)?.0,
                 (None, None) => Pi0Config::tiny(),
             },
@@ -259,7 +231,8 @@ impl Trainer {
         // Data.
         let root = resolve_dataset(&dataset, &opts.run_dir, &config)?;
         let ds = LeRobotDataset::open(&root)?;
-        let mapping = camera_mapping(&recipe.data.mapping, config.num_cameras)?;
+        let mapping =
+            FeatureMapping::preset(&recipe.data.mapping)?.with_slots(config.num_cameras)?;
         let store = FrameStore::load(&ds, &mapping)?;
         if store.state_dim > config.max_state_dim || store.action_dim > config.max_action_dim {
             return Err(TrainError::Mismatch(format!(
@@ -311,11 +284,7 @@ impl Trainer {
 
         // Loaders.
         let micro = recipe.micro_batch();
-        let mut lc = LoaderConfig::pi0_libero(micro, recipe.train.seed, false);
-        lc.horizon = config.chunk_size;
-        lc.image_size = config.vision.image_size as u32;
-        lc.state_dim = config.max_state_dim;
-        lc.action_dim = config.max_action_dim;
+        let mut lc = LoaderConfig::for_model(&config, micro, recipe.train.seed);
         lc.threads = recipe.data.threads;
         lc.delta_action_dims = recipe.data.delta_action_dims;
         lc.rotate_180 = recipe.data.rotate_180;
@@ -357,13 +326,7 @@ impl Trainer {
             model = apply_lora(model, lora);
         }
         model = with_stable_ids(model);
-        let o = &recipe.optim;
-        let mut optim = AdamWConfig::new()
-            .with_beta_1(o.beta1)
-            .with_beta_2(o.beta2)
-            .with_epsilon(o.eps)
-            .with_weight_decay(o.weight_decay)
-            .init();
+        let mut optim = recipe.optim.adamw();
         let mut schedule = warmup_cosine(&recipe.schedule).map_err(|m| TrainError::Recipe {
             origin: recipe.name.clone(),
             message: format!("schedule: {m}"),
@@ -559,7 +522,7 @@ impl Trainer {
     /// Writes a checkpoint of the current step (see [`crate::checkpoint`]).
     pub fn save(&self) -> Result<PathBuf, TrainError> {
         let root = self.run_dir.join("checkpoints");
-        let layout = layout_of(&self.recipe.checkpoint.layout);
+        let layout = self.recipe.checkpoint_layout();
         save_checkpoint_dir(&root, self.step, self.recipe.checkpoint.keep, |dir| {
             let export = self.inference_model();
             save_checkpoint(&export, &dir.join("model.safetensors"), layout)?;
@@ -729,17 +692,6 @@ fn progress_bar(total: u64, at: u64, visible: bool) -> indicatif::ProgressBar {
     bar.set_position(at);
     bar.reset_eta();
     bar
-}
-
-fn preset(name: &str) -> Result<Pi0Config, TrainError> {
-    match name {
-        "pi0" => Ok(Pi0Config::pi0()),
-        "tiny" => Ok(Pi0Config::tiny()),
-        other => Err(TrainError::Recipe {
-            origin: "model.preset".into(),
-            message: format!("unknown preset `{other}` (there are: pi0, tiny)"),
-        }),
-    }
 }
 
 /// The dataset folder: a path, or `builtin:synthetic` generated once into the run folder at
