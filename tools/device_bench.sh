@@ -56,7 +56,7 @@ for w in $what; do
       done ;;
     sample)
       common=(bench --preset pi0 --mode sample --cameras 2 --backend wgpu)
-      run wgpu_f32_b1 "${common[@]}" --batch 1 --runs 20 --warmup 3
+      run wgpu_f32_b1 "${common[@]}" --batch 1 --runs 20 --warmup 3 --steer
       run wgpu_f16_b1 "${common[@]}" --dtype f16 --batch 1 --runs 20 --warmup 3
       run wgpu_f32_b32 "${common[@]}" --batch 32 --runs 5 --warmup 2
       run wgpu_f16_b32 "${common[@]}" --dtype f16 --batch 32 --runs 5 --warmup 2 ;;

@@ -4,9 +4,11 @@
 mod bench;
 mod config;
 mod dataset;
+mod eval;
 mod info;
 mod parity;
 mod sample;
+mod sim;
 mod steer;
 mod train;
 
@@ -42,6 +44,11 @@ enum Command {
     /// Inspect LeRobot datasets (v2.1, v3.0) and compute their normalisation statistics.
     #[command(subcommand)]
     Dataset(dataset::Command),
+    /// LIBERO tasks in MuJoCo: export them from Python LIBERO, replay actions, time the simulator.
+    #[command(subcommand)]
+    Sim(sim::Command),
+    /// Roll a policy out over LIBERO tasks: success tables, episode lengths, videos.
+    Eval(eval::Args),
 }
 
 /// Compute backend and device index, shared by the commands that run the model.
@@ -96,6 +103,8 @@ fn main() {
         Command::Train(a) => train::run(a),
         Command::Steer(c) => steer::run(c),
         Command::Plot(a) => train::plot(a),
+        Command::Sim(c) => sim::run(c),
+        Command::Eval(a) => eval::run(a),
     };
     match result {
         Ok(code) => std::process::exit(code),

@@ -1,0 +1,141 @@
+//! `pi0 eval`: roll a policy out over LIBERO tasks and write success tables and videos.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use pi0_eval::export::{exports_root, load_task, suite_index};
+use pi0_eval::pi0_policy::Pi0Policy;
+use pi0_eval::policy::{Policy, ReplayPolicy};
+use pi0_eval::rollout::{Evaluation, plan_jobs};
+use pi0_eval::{Protocol, SimError, Suite, report};
+use serde_json::json;
+
+use crate::BackendArgs;
+
+/// Arguments of `pi0 eval`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The suite.
+    #[arg(long)]
+    suite: String,
+    /// Task indices (comma-separated); default all of the suite.
+    #[arg(long, value_delimiter = ',')]
+    tasks: Option<Vec<usize>>,
+    /// `pi0` (needs --checkpoint), `expert` (the scripted pick-and-place expert) or `replay`
+    /// (needs --actions).
+    #[arg(long, default_value = "pi0")]
+    policy: String,
+    /// π0 checkpoint folder.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// JSON list of 7-d actions for `--policy replay`.
+    #[arg(long)]
+    actions: Option<PathBuf>,
+    /// A steering intervention (TOML, `kind = …`; see steer/) applied on every inference call.
+    #[arg(long)]
+    steer: Option<PathBuf>,
+    /// Instruction given instead of each task's own.
+    #[arg(long)]
+    prompt: Option<String>,
+    /// Episodes per task (over the init states in order).
+    #[arg(long, default_value_t = 50)]
+    trials: usize,
+    /// Worker threads, one environment and one policy each.
+    #[arg(long, default_value_t = 1)]
+    workers: usize,
+    /// GIF videos of the first K trials of each task.
+    #[arg(long, default_value_t = 0)]
+    videos: usize,
+    /// Policy steps per episode (default: the suite's limit).
+    #[arg(long)]
+    max_steps: Option<usize>,
+    /// Actions executed per chunk before replanning.
+    #[arg(long, default_value_t = 5)]
+    replan: usize,
+    /// Seed of the policy's sampling noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (episodes.jsonl, results.md, results.json, videos/); re-running resumes.
+    #[arg(long)]
+    out: PathBuf,
+    /// Delta dims made absolute for checkpoints without a training recipe (openpi pi0_libero: 6).
+    #[arg(long, default_value_t = 6)]
+    delta_dims: usize,
+    #[command(flatten)]
+    backend: BackendArgs,
+}
+
+/// Runs `pi0 eval`.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    let suite = Suite::parse(&a.suite)?;
+    let root = exports_root();
+    let index = suite_index(&root, suite, a.tasks.as_deref())?;
+    let wanted: Vec<usize> = match &a.tasks {
+        Some(t) => t.clone(),
+        None => index.iter().map(|e| e.index).collect(),
+    };
+    let mut tasks = Vec::new();
+    for t in &wanted {
+        tasks.push(Arc::new(load_task(&root, suite, *t)?));
+    }
+    let protocol = Protocol {
+        replan_every: a.replan,
+        max_steps: a.max_steps,
+        ..Protocol::default()
+    };
+    let jobs = plan_jobs(&tasks, a.trials, a.seed, a.videos);
+    let intervention: Option<pi0_steer::Intervention> = match &a.steer {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+            Some(
+                toml::from_str(&text)
+                    .with_context(|| format!("{}: not a steering intervention", p.display()))?,
+            )
+        }
+        None => None,
+    };
+    let device = a.backend.device()?;
+    let dtype = a.backend.dtype()?;
+    match a.policy.as_str() {
+        "pi0" if a.checkpoint.is_none() => bail!("--policy pi0 needs --checkpoint DIR"),
+        "replay" if a.actions.is_none() => bail!("--policy replay needs --actions FILE"),
+        "pi0" | "replay" | "expert" => {}
+        other => bail!("--policy {other}: expected pi0, expert or replay"),
+    }
+    let make = |_worker: usize| -> Result<Box<dyn Policy>, SimError> {
+        Ok(match a.policy.as_str() {
+            "pi0" => {
+                let p =
+                    Pi0Policy::load(a.checkpoint.as_ref().unwrap(), &device, dtype, a.delta_dims)?;
+                match &intervention {
+                    Some(i) => Box::new(p.with_steering(i.clone())?),
+                    None => Box::new(p),
+                }
+            }
+            "replay" => Box::new(ReplayPolicy::from_file(a.actions.as_ref().unwrap())?),
+            _ => Box::new(pi0_eval::expert::ScriptedExpert::default()),
+        })
+    };
+    let eval = Evaluation {
+        protocol,
+        workers: a.workers,
+        out: a.out.clone(),
+        prompt: a.prompt.clone(),
+    };
+    let start = Instant::now();
+    let results = eval.run(jobs, &make)?;
+    let wall = start.elapsed().as_secs_f64();
+    let title = format!("{} — {} policy", suite.name(), a.policy);
+    let rows = report::write(
+        &a.out,
+        &results,
+        &title,
+        json!({"suite": suite.name(), "policy": a.policy, "checkpoint": a.checkpoint, "steer": a.steer,
+               "prompt": a.prompt, "trials": a.trials, "seed": a.seed, "workers": a.workers,
+               "wall_s_this_invocation": wall}),
+    )?;
+    print!("{}", report::markdown(&rows, &title));
+    Ok(0)
+}
