@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what the project needs, idempotently: the Rust toolchain check, and a TrueType font
 # for `pi0 plot` (Debian's fonts-dejavu-core when no DejaVu Sans is present). The simulator's
-# MuJoCo library, Mesa EGL and the export venv join here as they land.
+# MuJoCo library, Mesa EGL and the Python export venv come from scripts/setup_sim.sh, called last.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 # shellcheck source=env.sh
@@ -26,3 +26,6 @@ if ! font_found; then
     echo "setup: warning: no DejaVu Sans font found; pi0 plot needs one (install fonts-dejavu-core or set PI0_FONT)" >&2
   fi
 fi
+
+# The simulator: MuJoCo 3.17.0, Mesa EGL, the export venv (once; see setup_sim.sh).
+"$here/setup_sim.sh"

@@ -321,6 +321,7 @@ impl LiberoEnv {
         let substeps = self.task.spec.controller.substeps;
         let (dt, period) = self.timing();
         let mut sample: Option<Observation> = None;
+        let warnings_before = self.instability_warnings();
         for i in 0..substeps {
             self.data.forward();
             let Self {
@@ -364,7 +365,7 @@ impl LiberoEnv {
             }
         }
         self.step += 1;
-        self.check_finite()?;
+        self.check_finite(warnings_before)?;
         let success = self.success();
         self.update_visuals();
         let observation = match sample {
@@ -448,7 +449,21 @@ impl LiberoEnv {
             .collect()
     }
 
-    fn check_finite(&self) -> Result<(), SimError> {
+    /// MuJoCo's counts of bad qpos/qvel/qacc warnings (it resets the data when they fire).
+    fn instability_warnings(&self) -> i32 {
+        let w = &self.data.ffi().warning;
+        (3..=5).map(|i| w[i].number).sum()
+    }
+
+    fn check_finite(&self, warnings_before: i32) -> Result<(), SimError> {
+        if self.instability_warnings() > warnings_before {
+            return Err(SimError::Diverged {
+                step: self.step,
+                message:
+                    "MuJoCo reported a NaN, infinite or huge qpos/qvel/qacc and reset the state"
+                        .into(),
+            });
+        }
         let bad_q = self.data.qpos().iter().position(|v| !v.is_finite());
         let bad_v = self
             .data

@@ -419,6 +419,19 @@ pub fn suite_index(
     if complete(&have) {
         return Ok(have);
     }
+    // One exporter at a time per machine: the lock is held until this function returns.
+    std::fs::create_dir_all(root).map_err(|e| SimError::io(root, e))?;
+    let lock_path = root.join(".export.lock");
+    let lock = std::fs::File::create(&lock_path).map_err(|e| SimError::io(&lock_path, e))?;
+    lock.lock().map_err(|e| SimError::io(&lock_path, e))?;
+    let have: Vec<IndexEntry> = if index_path.exists() {
+        read_json::<SuiteIndex>(&index_path)?.tasks
+    } else {
+        Vec::new()
+    };
+    if complete(&have) {
+        return Ok(have);
+    }
     if let (Some(t), false) = (tasks, have.is_empty()) {
         if let Some(bad) = t.iter().find(|i| !have.iter().any(|e| e.index == **i)) {
             return Err(SimError::UnknownTask {
