@@ -34,7 +34,8 @@ def main():
     a = ap.parse_args()
     setup_process(os.path.join(os.path.expanduser("~"), ".cache", "pi0-sim", "exports"))
     from libero.libero import benchmark, get_libero_path
-    from libero.libero.envs import ControlEnv, OffScreenRenderEnv
+    from libero.libero.envs import OffScreenRenderEnv
+    from libero.libero.envs.env_wrapper import ControlEnv
 
     bm = benchmark.get_benchmark_dict()[a.suite]()
     task = bm.get_task(a.task)

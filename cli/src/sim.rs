@@ -19,7 +19,7 @@ pub enum Command {
     /// Replay a JSON list of 7-d actions exactly as Python LIBERO does after
     /// `env.seed(0); env.reset(); env.set_init_state(init_states[K])`.
     Replay(ReplayArgs),
-    /// Environment steps per second, with and without cameras.
+    /// Environment steps per second: no cameras, both cameras every 5th step, every step.
     Bench(BenchArgs),
 }
 
@@ -140,7 +140,8 @@ fn bench(a: BenchArgs) -> anyhow::Result<i32> {
     let suite = Suite::parse(&a.suite)?;
     let task = Arc::new(load_task(&exports_root(), suite, a.task)?);
     let mut results = serde_json::Map::new();
-    for render in [false, true] {
+    // Never, every 5th step (what a policy replanning every 5 actions asks for), every step.
+    for every in [0usize, 5, 1] {
         let start = Instant::now();
         let per_worker: Vec<anyhow::Result<(f64, f64)>> = std::thread::scope(|s| {
             let handles: Vec<_> = (0..a.workers.max(1))
@@ -150,7 +151,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<i32> {
                     s.spawn(move || -> anyhow::Result<(f64, f64)> {
                         let t0 = Instant::now();
                         let mut env = LiberoEnv::new(task, side)?;
-                        env.reset(Reset::Init(w % 50), render)?;
+                        env.reset(Reset::Init(w % 50), every > 0)?;
                         let build = t0.elapsed().as_secs_f64();
                         let t1 = Instant::now();
                         for i in 0..steps {
@@ -164,7 +165,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<i32> {
                                 0.1 * f,
                                 if i % 40 < 20 { -1.0 } else { 1.0 },
                             ];
-                            env.step(&action, render)?;
+                            env.step(&action, every > 0 && (i + 1) % every == 0)?;
                         }
                         Ok((build, t1.elapsed().as_secs_f64()))
                     })
@@ -183,7 +184,11 @@ fn bench(a: BenchArgs) -> anyhow::Result<i32> {
             busy = busy.max(t);
         }
         let total_steps = (a.steps * a.workers.max(1)) as f64;
-        let key = if render { "with_cameras" } else { "no_cameras" };
+        let key = match every {
+            0 => "no_cameras",
+            1 => "cameras_every_step",
+            _ => "cameras_every_5th_step",
+        };
         results.insert(
             key.into(),
             json!({"steps_per_s": total_steps / busy, "setup_s": build, "wall_s": start.elapsed().as_secs_f64()}),
