@@ -15,60 +15,82 @@ use serde_json::json;
 use crate::BackendArgs;
 
 /// Arguments of `pi0 eval`.
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone)]
 pub struct Args {
     /// The suite.
     #[arg(long)]
-    suite: String,
+    pub suite: String,
     /// Task indices (comma-separated); default all of the suite.
     #[arg(long, value_delimiter = ',')]
-    tasks: Option<Vec<usize>>,
+    pub tasks: Option<Vec<usize>>,
     /// `pi0` (needs --checkpoint), `expert` (the scripted pick-and-place expert) or `replay`
     /// (needs --actions).
     #[arg(long, default_value = "pi0")]
-    policy: String,
+    pub policy: String,
     /// π0 checkpoint folder.
     #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    pub checkpoint: Option<PathBuf>,
     /// JSON list of 7-d actions for `--policy replay`.
     #[arg(long)]
-    actions: Option<PathBuf>,
+    pub actions: Option<PathBuf>,
     /// A steering intervention (TOML, `kind = …`; see steer/) applied on every inference call.
     #[arg(long)]
-    steer: Option<PathBuf>,
+    pub steer: Option<PathBuf>,
     /// Instruction given instead of each task's own.
     #[arg(long)]
-    prompt: Option<String>,
+    pub prompt: Option<String>,
     /// Episodes per task (over the init states in order).
     #[arg(long, default_value_t = 50)]
-    trials: usize,
+    pub trials: usize,
     /// Worker threads, one environment and one policy each.
     #[arg(long, default_value_t = 1)]
-    workers: usize,
+    pub workers: usize,
     /// GIF videos of the first K trials of each task.
     #[arg(long, default_value_t = 0)]
-    videos: usize,
+    pub videos: usize,
     /// Policy steps per episode (default: the suite's limit).
     #[arg(long)]
-    max_steps: Option<usize>,
+    pub max_steps: Option<usize>,
     /// Actions executed per chunk before replanning.
     #[arg(long, default_value_t = 5)]
-    replan: usize,
+    pub replan: usize,
     /// Seed of the policy's sampling noise.
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub seed: u64,
     /// Output folder (episodes.jsonl, results.md, results.json, videos/); re-running resumes.
     #[arg(long)]
-    out: PathBuf,
+    pub out: PathBuf,
     /// Delta dims made absolute for checkpoints without a training recipe (openpi pi0_libero: 6).
     #[arg(long, default_value_t = 6)]
-    delta_dims: usize,
+    pub delta_dims: usize,
     #[command(flatten)]
-    backend: BackendArgs,
+    pub backend: BackendArgs,
 }
 
 /// Runs `pi0 eval`.
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    let intervention: Option<pi0_steer::Intervention> = match &a.steer {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+            Some(
+                toml::from_str(&text)
+                    .with_context(|| format!("{}: not a steering intervention", p.display()))?,
+            )
+        }
+        None => None,
+    };
+    let (rows, title) = evaluate(&a, intervention, &a.out)?;
+    print!("{}", report::markdown(&rows, &title));
+    Ok(0)
+}
+
+/// One evaluation of `a`'s tasks and policy with `intervention`, written to `out`; returns the
+/// table rows (task rows, then the suite's) and its title.
+pub fn evaluate(
+    a: &Args,
+    intervention: Option<pi0_steer::Intervention>,
+    out: &std::path::Path,
+) -> anyhow::Result<(Vec<report::Row>, String)> {
     let suite = Suite::parse(&a.suite)?;
     let root = exports_root();
     let index = suite_index(&root, suite, a.tasks.as_deref())?;
@@ -86,16 +108,6 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         ..Protocol::default()
     };
     let jobs = plan_jobs(&tasks, a.trials, a.seed, a.videos);
-    let intervention: Option<pi0_steer::Intervention> = match &a.steer {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
-            Some(
-                toml::from_str(&text)
-                    .with_context(|| format!("{}: not a steering intervention", p.display()))?,
-            )
-        }
-        None => None,
-    };
     let device = a.backend.device()?;
     let dtype = a.backend.dtype()?;
     match a.policy.as_str() {
@@ -121,7 +133,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let eval = Evaluation {
         protocol,
         workers: a.workers,
-        out: a.out.clone(),
+        out: out.to_path_buf(),
         prompt: a.prompt.clone(),
     };
     let start = Instant::now();
@@ -129,13 +141,12 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let wall = start.elapsed().as_secs_f64();
     let title = format!("{} — {} policy", suite.name(), a.policy);
     let rows = report::write(
-        &a.out,
+        out,
         &results,
         &title,
-        json!({"suite": suite.name(), "policy": a.policy, "checkpoint": a.checkpoint, "steer": a.steer,
-               "prompt": a.prompt, "trials": a.trials, "seed": a.seed, "workers": a.workers,
-               "wall_s_this_invocation": wall}),
+        json!({"suite": suite.name(), "policy": a.policy, "checkpoint": a.checkpoint,
+               "intervention": intervention, "prompt": a.prompt, "trials": a.trials, "seed": a.seed,
+               "workers": a.workers, "wall_s_this_invocation": wall}),
     )?;
-    print!("{}", report::markdown(&rows, &title));
-    Ok(0)
+    Ok((rows, title))
 }

@@ -10,6 +10,7 @@ mod parity;
 mod sample;
 mod sim;
 mod steer;
+mod sweep;
 mod train;
 
 use clap::{Parser, Subcommand};

@@ -19,6 +19,9 @@ pub enum Command {
     Collect(CollectArgs),
     /// Decode a latent's text slots at a layer into tokens (logit lens); write an obscure prompt.
     Decode(DecodeArgs),
+    /// Single-layer TLI ablation: evaluate with the interpolation at each layer alone; writes a
+    /// success-per-layer table and plot.
+    Sweep(crate::sweep::Args),
 }
 
 /// Arguments of `pi0 steer collect`.
@@ -80,6 +83,7 @@ pub struct DecodeArgs {
 /// Runs a steering command.
 pub fn run(command: Command) -> anyhow::Result<i32> {
     match command {
+        Command::Sweep(a) => crate::sweep::run(a),
         Command::Collect(a) => {
             let device = a.backend.device()?;
             let (model, _) = load_pretrained(&a.checkpoint, &device, DType::F32)?;

@@ -270,5 +270,37 @@ fn steer_collect_and_decode_round_trip_the_prompt() {
         .arg(&latent));
     assert_eq!(code, 2);
     assert!(err.contains("layer 9"), "{err}");
+
+    // The single-layer sweep in LIBERO: baseline, all layers, then each layer asked for.
+    let sweep = |layers: &str| {
+        let mut c = pi0();
+        c.args(["steer", "sweep", "--a"])
+            .arg(&latent)
+            .arg("--b")
+            .arg(&latent)
+            .args(["--layers", layers, "--suite", "libero_goal", "--tasks", "1"])
+            .args(["--trials", "1", "--max-steps", "3", "--checkpoint"])
+            .arg(&ckpt)
+            .arg("--out")
+            .arg(dir.join("sweep"));
+        run(&mut c)
+    };
+    let (code, out, err) = sweep("1");
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("| 1 | 0.0 % (0/1) |"), "{out}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("sweep/sweep.json")).unwrap())
+            .unwrap();
+    let layers: Vec<&str> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["layer"].as_str().unwrap())
+        .collect();
+    assert_eq!(layers, ["none", "all", "1"]);
+    assert!(image::open(dir.join("sweep/sweep.png")).is_ok());
+    let (code, _, err) = sweep("1-9");
+    assert_eq!(code, 2);
+    assert!(err.contains("layer 2 out of range"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -402,6 +402,16 @@ impl LiberoEnv {
             .collect()
     }
 
+    /// The MuJoCo model and data (privileged access for scripted policies).
+    pub(crate) fn data(&self) -> &MjData<Box<MjModel>> {
+        &self.data
+    }
+
+    /// Whether one compiled goal node holds on the current data.
+    pub fn holds(&self, goal: &crate::goal::Goal) -> bool {
+        goal.holds(&DataView(&self.data))
+    }
+
     /// Current qpos.
     pub fn qpos(&self) -> &[f64] {
         self.data.qpos()

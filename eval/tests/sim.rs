@@ -358,3 +358,34 @@ fn evaluations_resume_and_report() {
     assert!(md.contains("0.0 % (0/4)"), "{md}");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// The scripted expert on libero_goal's pick-and-place goals: a bowl onto a region (task 1),
+/// into-a-bowl (6) and onto-another-object (8), each from its first 10 init states, two
+/// workers; and a clear refusal on a drawer task. (`pi0 eval --policy expert` on all six
+/// pick-and-place tasks × 50 init states: README, "Simulator and evaluation".)
+#[test]
+fn scripted_expert_places_objects_from_the_init_states() {
+    let tasks: Vec<_> = [1, 6, 8].iter().map(|&i| task("libero_goal", i)).collect();
+    let out = temp_dir("expert");
+    let make = |_: usize| -> Result<Box<dyn Policy>, SimError> {
+        Ok(Box::new(pi0_eval::expert::ScriptedExpert::default()))
+    };
+    let eval = Evaluation {
+        protocol: Protocol::default(),
+        workers: 2,
+        out: out.clone(),
+        prompt: None,
+    };
+    let results = eval.run(plan_jobs(&tasks, 10, 0, 0), &make).unwrap();
+    assert_eq!(results.len(), 30);
+    let failed: Vec<_> = results.iter().filter(|r| !r.success).collect();
+    assert!(failed.is_empty(), "expert failed: {failed:?}");
+    std::fs::remove_dir_all(&out).unwrap();
+
+    let drawer = task("libero_goal", 0);
+    let mut env = LiberoEnv::new(drawer, 128).unwrap();
+    let obs = env.reset(Reset::Init(0), false).unwrap();
+    let mut expert = pi0_eval::expert::ScriptedExpert::default();
+    let e = expert.act(&obs, &env).unwrap_err();
+    assert!(e.to_string().contains("pick-and-place"), "{e}");
+}

@@ -51,6 +51,7 @@ fn draw_panel(
     series: &[(&str, &Series, RGBColor)],
     log: bool,
     x_max: f64,
+    x_desc: &str,
 ) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Debug| format!("{e:?}");
     let ys = series.iter().flat_map(|(_, s, _)| s.iter().map(|p| p.1));
@@ -80,7 +81,7 @@ fn draw_panel(
             let mut chart = $chart;
             chart
                 .configure_mesh()
-                .x_desc("step")
+                .x_desc(x_desc)
                 .x_label_formatter(&|v| format!("{v:.0}"))
                 .y_label_formatter(&|v| format!("{v:.2e}"))
                 .draw()
@@ -117,6 +118,77 @@ fn draw_panel(
         );
     }
     Ok(())
+}
+
+/// A success-rate chart (PNG, 900×500, y in %): `points` as a line with markers (e.g. success
+/// per layer of a single-layer ablation) and `baselines` as labelled horizontal lines.
+pub fn plot_rates(
+    out: &Path,
+    title: &str,
+    x_desc: &str,
+    points: &[(f64, f64)],
+    baselines: &[(&str, f64)],
+) -> Result<(), TrainError> {
+    register_font()?;
+    let (w, h) = (900u32, 500u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    let x_lo = points.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+    let x_hi = points.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+    let (x_lo, x_hi) = if x_lo.is_finite() {
+        (x_lo - 0.5, x_hi + 0.5)
+    } else {
+        (0.0, 1.0)
+    };
+    let fail = |m: String| TrainError::Mismatch(format!("plotting {}: {m}", out.display()));
+    {
+        let e = |x: &dyn std::fmt::Debug| fail(format!("{x:?}"));
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x_lo..x_hi, 0.0..105.0)
+            .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc("success (%)")
+            .x_labels(((x_hi - x_lo) as usize + 1).min(30))
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .draw()
+            .map_err(|x| e(&x))?;
+        let pct: Vec<(f64, f64)> = points.iter().map(|&(x, y)| (x, 100.0 * y)).collect();
+        chart
+            .draw_series(LineSeries::new(pct.iter().copied(), BLUE.stroke_width(2)))
+            .map_err(|x| e(&x))?
+            .label("single layer")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLUE));
+        chart
+            .draw_series(pct.iter().map(|&p| Circle::new(p, 4, BLUE.filled())))
+            .map_err(|x| e(&x))?;
+        let colors = [RED, GREEN, MAGENTA, BLACK];
+        for (i, (name, y)) in baselines.iter().enumerate() {
+            let c = colors[i % colors.len()];
+            let y = 100.0 * y;
+            chart
+                .draw_series(LineSeries::new([(x_lo, y), (x_hi, y)], c.stroke_width(1)))
+                .map_err(|x| e(&x))?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|x| e(&x))?;
+        root.present().map_err(|x| e(&x))?;
+    }
+    save_png_atomic(&buf, w, h, out)
 }
 
 /// Renders `metrics` (a run's `metrics.jsonl`) to `out` (PNG, 1000×900).
@@ -166,6 +238,7 @@ pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
             &[("train", &loss, BLUE), ("held out", &val, RED)],
             true,
             x_max,
+            "step",
         )
         .map_err(fail)?;
         draw_panel(
@@ -174,6 +247,7 @@ pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
             &[("held out", &mse, RED)],
             true,
             x_max,
+            "step",
         )
         .map_err(fail)?;
         draw_panel(
@@ -182,14 +256,20 @@ pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
             &[("lr", &lr, GREEN)],
             false,
             x_max,
+            "step",
         )
         .map_err(fail)?;
         root.present().map_err(|x| fail(format!("{x:?}")))?;
     }
+    save_png_atomic(&buf, w, h, out)
+}
+
+/// An RGB buffer to `out` as PNG via a temp file and rename.
+fn save_png_atomic(buf: &[u8], w: u32, h: u32, out: &Path) -> Result<(), TrainError> {
     let tmp = pi0_model::checkpoint::temp_path(out);
     image::save_buffer_with_format(
         &tmp,
-        &buf,
+        buf,
         w,
         h,
         image::ColorType::Rgb8,
