@@ -4,6 +4,7 @@
 mod bench;
 mod config;
 mod dataset;
+mod demos;
 mod eval;
 mod info;
 mod parity;
@@ -50,6 +51,9 @@ enum Command {
     Sim(sim::Command),
     /// Roll a policy out over LIBERO tasks: success tables, episode lengths, videos.
     Eval(eval::Args),
+    /// Expert demonstrations from the simulator, written as LeRobot datasets.
+    #[command(subcommand)]
+    Demos(demos::Command),
 }
 
 /// Compute backend and device index, shared by the commands that run the model.
@@ -106,6 +110,7 @@ fn main() {
         Command::Plot(a) => train::plot(a),
         Command::Sim(c) => sim::run(c),
         Command::Eval(a) => eval::run(a),
+        Command::Demos(c) => demos::run(c),
     };
     match result {
         Ok(code) => std::process::exit(code),

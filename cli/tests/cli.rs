@@ -304,3 +304,72 @@ fn steer_collect_and_decode_round_trip_the_prompt() {
     assert!(err.contains("layer 2 out of range"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn demos_from_the_scripted_expert_form_a_trainable_dataset() {
+    let dir = std::env::temp_dir().join(format!("pi0-cli-demos-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let ds = dir.join("demos");
+    let (code, out, err) = run(pi0()
+        .args([
+            "demos",
+            "generate",
+            "--suite",
+            "libero_goal",
+            "--tasks",
+            "1",
+        ])
+        .args([
+            "--episodes",
+            "2",
+            "--image-size",
+            "32",
+            "--workers",
+            "2",
+            "--out",
+        ])
+        .arg(&ds));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["episodes"], 2);
+    assert!(v["frames"].as_u64().unwrap() > 50, "{v}");
+    let (code, out, err) = run(pi0().args(["dataset", "info"]).arg(&ds));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("put the bowl on the stove"), "{out}");
+    assert!(
+        out.contains("observation.images.wrist_image   image    [32, 32, 3]"),
+        "{out}"
+    );
+    // A fresh run folder on a real dataset trains (the run folder is created).
+    let recipe = dir.join("recipe.toml");
+    let tiny = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/train_tiny.toml"),
+    )
+    .unwrap();
+    std::fs::write(&recipe, tiny.replace("episodes = 16", "episodes = 1")).unwrap();
+    let (code, out, err) = run(pi0()
+        .args(["train", "--steps", "1", "--recipe"])
+        .arg(&recipe)
+        .arg("--dataset")
+        .arg(&ds)
+        .arg("--run")
+        .arg(dir.join("run")));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("\"step\":1"), "{out}");
+    // The drawer task is not pick-and-place: refused before anything is rolled out.
+    let (code, _, err) = run(pi0()
+        .args([
+            "demos",
+            "generate",
+            "--suite",
+            "libero_goal",
+            "--tasks",
+            "1,0",
+        ])
+        .args(["--episodes", "1", "--out"])
+        .arg(dir.join("refused")));
+    assert_eq!(code, 2);
+    assert!(err.contains("pick-and-place"), "{err}");
+    assert!(!dir.join("refused").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -165,6 +165,11 @@ fn world_box(d: &MjData<Box<MjModel>>, geoms: &[usize]) -> (Vector3<f64>, Vector
     (lo, hi)
 }
 
+/// Whether the expert can do `env`'s task (a pick-and-place goal); the error says why not.
+pub fn check_task(env: &LiberoEnv) -> Result<(), SimError> {
+    placement(env).map(|_| ())
+}
+
 /// Whether a geom of `a` touches one of `b`.
 fn touching(d: &MjData<Box<MjModel>>, a: &[usize], b: &[usize]) -> bool {
     d.contact().iter().any(|c| {

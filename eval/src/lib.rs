@@ -8,12 +8,14 @@
 //! - [`goal`]: the compiled BDDL goal and its checks
 //! - [`camera`]: offscreen EGL rendering and image orientation
 //! - [`suite`]: suites and the evaluation protocol
-//! - [`policy`]: the policy trait and the replay policy
+//! - [`policy`]: the policy trait and the replay policy; [`expert`]: the scripted expert
+//! - [`demos`]: expert demonstrations for training
 //! - [`rollout`]: episodes, parallel resumable evaluations
 //! - [`report`]: success tables; [`video`]: GIFs
 
 pub mod camera;
 pub mod controller;
+pub mod demos;
 pub mod env;
 pub mod error;
 pub mod expert;

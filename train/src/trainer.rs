@@ -564,6 +564,7 @@ impl Trainer {
     pub fn run(&mut self) -> Result<RunSummary, TrainError> {
         let total = self.recipe.train.steps;
         let accum = self.recipe.train.grad_accum as u64;
+        io(std::fs::create_dir_all(&self.run_dir), &self.run_dir)?;
         let mut log = MetricsLog::open(&self.run_dir.join("metrics.jsonl"), self.step)?;
         let bar = progress_bar(total, self.step, self.progress);
         let stream = self.loader.clone().stream(self.step * accum);
