@@ -10,6 +10,7 @@ use pi0_eval::pi0_policy::Pi0Policy;
 use pi0_eval::policy::{Policy, ReplayPolicy};
 use pi0_eval::rollout::{Evaluation, plan_jobs};
 use pi0_eval::{Protocol, SimError, Suite, report};
+use pi0_steer::preset::{Experiment, OodPreset};
 use serde_json::json;
 
 use crate::BackendArgs;
@@ -33,9 +34,16 @@ pub struct Args {
     /// JSON list of 7-d actions for `--policy replay`.
     #[arg(long)]
     pub actions: Option<PathBuf>,
-    /// A steering intervention (TOML, `kind = …`; see steer/) applied on every inference call.
+    /// Steering on every inference call: an intervention file (TOML, `kind = …`; see steer/) for
+    /// all tasks, or an experiment preset — blank, mask, blank_latent, libero_ood_tli,
+    /// libero_ood_tli_tei, libero_ood_blank_tli, libero_ood_switch — set per task from
+    /// steer/presets/libero_ood.toml and the latents in --latents.
     #[arg(long)]
     pub steer: Option<PathBuf>,
+    /// Folder of base-task latents `<id>.safetensors` (ids in the 40-task LIBERO order) for the
+    /// experiment presets of --steer.
+    #[arg(long)]
+    pub latents: Option<PathBuf>,
     /// Instruction given instead of each task's own.
     #[arg(long)]
     pub prompt: Option<String>,
@@ -67,19 +75,48 @@ pub struct Args {
     pub backend: BackendArgs,
 }
 
+/// What `pi0 eval` steers with.
+#[derive(Clone, Debug)]
+pub enum Steering {
+    /// Nothing.
+    None,
+    /// One intervention on every task.
+    All(pi0_steer::Intervention),
+    /// An experiment preset, resolved per task.
+    Experiment(String, Experiment),
+}
+
+impl Steering {
+    /// `--steer`: an intervention file, or a preset name.
+    pub fn parse(a: &Args) -> anyhow::Result<Self> {
+        let Some(p) = &a.steer else {
+            return Ok(Steering::None);
+        };
+        if p.is_file() {
+            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+            let i = toml::from_str(&text)
+                .with_context(|| format!("{}: not a steering intervention", p.display()))?;
+            return Ok(Steering::All(i));
+        }
+        let name = p.display().to_string();
+        let Some(e) = Experiment::parse(&name) else {
+            let names: Vec<&str> = Experiment::NAMES.iter().map(|(n, _)| *n).collect();
+            bail!(
+                "--steer {name}: no such file, and not a preset ({})",
+                names.join(", ")
+            );
+        };
+        if e.needs_latents() && a.latents.is_none() {
+            bail!("--steer {name} needs --latents DIR (base-task latents <id>.safetensors)");
+        }
+        Ok(Steering::Experiment(name, e))
+    }
+}
+
 /// Runs `pi0 eval`.
 pub fn run(a: Args) -> anyhow::Result<i32> {
-    let intervention: Option<pi0_steer::Intervention> = match &a.steer {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
-            Some(
-                toml::from_str(&text)
-                    .with_context(|| format!("{}: not a steering intervention", p.display()))?,
-            )
-        }
-        None => None,
-    };
-    let (rows, title) = evaluate(&a, intervention, &a.out)?;
+    let steering = Steering::parse(&a)?;
+    let (rows, title) = evaluate(&a, steering, &a.out)?;
     print!("{}", report::markdown(&rows, &title));
     Ok(0)
 }
@@ -88,7 +125,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
 /// table rows (task rows, then the suite's) and its title.
 pub fn evaluate(
     a: &Args,
-    intervention: Option<pi0_steer::Intervention>,
+    steering: Steering,
     out: &std::path::Path,
 ) -> anyhow::Result<(Vec<report::Row>, String)> {
     let suite = Suite::parse(&a.suite)?;
@@ -108,6 +145,28 @@ pub fn evaluate(
         ..Protocol::default()
     };
     let jobs = plan_jobs(&tasks, a.trials, a.seed, a.videos);
+    // Per-task interventions of an experiment preset, resolved (and their latents named) now.
+    let per_task = match &steering {
+        Steering::Experiment(_, e) => {
+            let ood = OodPreset::libero_ood();
+            let latents = a.latents.clone().unwrap_or_default();
+            let mut plan = Vec::new();
+            for t in &tasks {
+                let s = &t.spec;
+                let prompt = s.task_name.replace('_', " ");
+                let i = e
+                    .intervention(&s.suite, s.task_index, &prompt, &ood, &latents)
+                    .with_context(|| format!("{} task {}", s.suite, s.task_index))?;
+                plan.push(((s.suite.clone(), s.task_index), i));
+            }
+            plan
+        }
+        _ => Vec::new(),
+    };
+    let intervention = match &steering {
+        Steering::All(i) => Some(i.clone()),
+        _ => None,
+    };
     let device = a.backend.device()?;
     let dtype = a.backend.dtype()?;
     match a.policy.as_str() {
@@ -123,6 +182,9 @@ pub fn evaluate(
                     Pi0Policy::load(a.checkpoint.as_ref().unwrap(), &device, dtype, a.delta_dims)?;
                 match &intervention {
                     Some(i) => Box::new(p.with_steering(i.clone())?),
+                    None if !per_task.is_empty() => {
+                        Box::new(p.with_steering_per_task(per_task.clone())?)
+                    }
                     None => Box::new(p),
                 }
             }
@@ -145,7 +207,9 @@ pub fn evaluate(
         &results,
         &title,
         json!({"suite": suite.name(), "policy": a.policy, "checkpoint": a.checkpoint,
-               "intervention": intervention, "prompt": a.prompt, "trials": a.trials, "seed": a.seed,
+               "intervention": intervention,
+               "steer_preset": match &steering { Steering::Experiment(n, _) => Some(n.clone()), _ => None },
+               "latents": a.latents, "prompt": a.prompt, "trials": a.trials, "seed": a.seed,
                "workers": a.workers, "wall_s_this_invocation": wall}),
     )?;
     Ok((rows, title))

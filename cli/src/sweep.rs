@@ -9,7 +9,7 @@ use pi0_steer::Intervention;
 use pi0_steer::schedule::Alpha;
 use serde_json::json;
 
-use crate::eval::{Args as EvalArgs, evaluate};
+use crate::eval::{Args as EvalArgs, Steering, evaluate};
 
 /// Arguments of `pi0 steer sweep`.
 #[derive(clap::Args)]
@@ -97,7 +97,8 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     );
     for (name, intervention) in runs {
         let out = root.join(format!("layer_{name}"));
-        let (table, _) = evaluate(&a.eval, intervention, &out)?;
+        let steering = intervention.map_or(Steering::None, Steering::All);
+        let (table, _) = evaluate(&a.eval, steering, &out)?;
         let total = table.last().expect("a suite row").clone();
         tracing::info!("layer {name}: {:.1} %", 100.0 * total.success_rate);
         if let Ok(l) = name.parse::<f64>() {

@@ -302,6 +302,44 @@ fn steer_collect_and_decode_round_trip_the_prompt() {
     let (code, _, err) = sweep("1-9");
     assert_eq!(code, 2);
     assert!(err.contains("layer 2 out of range"), "{err}");
+
+    // Experiment presets, resolved per task: blank + the task's own latent (libero_goal task 1
+    // is base task 11), and the errors a user can make.
+    let latents = dir.join("latents");
+    std::fs::create_dir_all(&latents).unwrap();
+    std::fs::copy(&latent, latents.join("11.safetensors")).unwrap();
+    let eval = |steer: &str, with_latents: bool| {
+        let mut c = pi0();
+        c.args([
+            "eval",
+            "--suite",
+            "libero_goal",
+            "--tasks",
+            "1",
+            "--trials",
+            "1",
+        ])
+        .args(["--max-steps", "3", "--steer", steer, "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--out")
+        .arg(dir.join(format!("eval-{steer}")));
+        if with_latents {
+            c.arg("--latents").arg(&latents);
+        }
+        run(&mut c)
+    };
+    let (code, out, err) = eval("blank_latent", true);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("0.0 % (0/1)"), "{out}");
+    let (code, _, err) = eval("blank_latent", false);
+    assert_eq!(code, 2);
+    assert!(err.contains("--latents"), "{err}");
+    let (code, _, err) = eval("libero_ood_tli", true);
+    assert_eq!(code, 2);
+    assert!(err.contains("put the bowl on the stove"), "{err}");
+    let (code, _, err) = eval("tli_everywhere", true);
+    assert_eq!(code, 2);
+    assert!(err.contains("libero_ood_switch"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

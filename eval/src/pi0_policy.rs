@@ -35,6 +35,10 @@ pub struct Pi0Policy {
     tokenizer: PromptTokenizer,
     transforms: Pi0Transforms,
     steerer: Option<Steerer>,
+    /// Interventions per (suite, task index), switched in at each episode's reset.
+    per_task: std::collections::HashMap<(String, usize), Steerer>,
+    /// The task whose steerer is in `steerer` (per-task steering only).
+    active: Option<(String, usize)>,
     device: Device,
     prompt: String,
     rng: rand::rngs::StdRng,
@@ -84,6 +88,8 @@ impl Pi0Policy {
                 delta_action_dims: delta,
             },
             steerer: None,
+            per_task: Default::default(),
+            active: None,
             device: device.clone(),
             prompt: String::new(),
             rng: rand::rngs::StdRng::seed_from_u64(0),
@@ -95,6 +101,24 @@ impl Pi0Policy {
         let steerer = Steerer::new(&self.model, intervention, PromptTokenizer::PALIGEMMA_BOS)
             .map_err(|e| SimError::Policy(e.to_string()))?;
         self.steerer = Some(steerer);
+        self.label += "+steer";
+        Ok(self)
+    }
+
+    /// Applies a different intervention per task, `(suite, task index) → intervention`;
+    /// tasks not named run unsteered (this replaces [`Self::with_steering`]). Every latent is
+    /// loaded and checked here.
+    pub fn with_steering_per_task(
+        mut self,
+        plan: impl IntoIterator<Item = ((String, usize), Intervention)>,
+    ) -> Result<Self, SimError> {
+        for (key, intervention) in plan {
+            let steerer =
+                Steerer::new(&self.model, intervention, PromptTokenizer::PALIGEMMA_BOS)
+                    .map_err(|e| SimError::Policy(format!("{} task {}: {e}", key.0, key.1)))?;
+            self.per_task.insert(key, steerer);
+        }
+        self.steerer = None;
         self.label += "+steer";
         Ok(self)
     }
@@ -180,6 +204,19 @@ impl Policy for Pi0Policy {
     fn reset(&mut self, episode: &EpisodeInfo) -> Result<(), SimError> {
         self.prompt = episode.prompt.clone();
         self.rng = rand::rngs::StdRng::seed_from_u64(episode.seed);
+        if !self.per_task.is_empty() {
+            // Park the previous task's steerer and take this task's.
+            if let Some(k) = self.active.take()
+                && let Some(s) = self.steerer.take()
+            {
+                self.per_task.insert(k, s);
+            }
+            let key = (episode.suite.clone(), episode.task_index);
+            if let Some(s) = self.per_task.remove(&key) {
+                self.steerer = Some(s);
+                self.active = Some(key);
+            }
+        }
         if let Some(s) = &mut self.steerer {
             s.reset();
         }

@@ -99,3 +99,120 @@ impl OodPreset {
         Ok(())
     }
 }
+
+/// The id of a base task in the 40-task order, from its suite and index there.
+pub fn base_id(suite: &str, index: usize) -> Option<usize> {
+    BASE_SUITES
+        .iter()
+        .find(|(s, _)| *s == suite)
+        .filter(|_| index < 10)
+        .map(|(_, offset)| offset + index)
+}
+
+/// The paper's experiments as named presets of `pi0 eval --steer NAME --latents DIR`; latents
+/// are `DIR/<base id>.safetensors` (`pi0 steer collect` per base task).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Experiment {
+    /// Blank prompt on every task.
+    Blank,
+    /// Masked prompt on every task.
+    Mask,
+    /// Blank prompt + the task's own latent at layers 1.. (task reconstruction).
+    BlankLatent,
+    /// libero-ood: TLI between the task's two base latents (π0-TLI).
+    OodTli,
+    /// libero-ood: TLI and TEI together (π0-TLI⁺).
+    OodTliTei,
+    /// libero-ood: TLI on a blank prompt.
+    OodBlankTli,
+    /// libero-ood: prompt A until half the schedule, then prompt B (π0ˢ).
+    OodSwitch,
+}
+
+impl Experiment {
+    /// Every preset name with what it does (for messages and docs).
+    pub const NAMES: [(&'static str, Experiment); 7] = [
+        ("blank", Experiment::Blank),
+        ("mask", Experiment::Mask),
+        ("blank_latent", Experiment::BlankLatent),
+        ("libero_ood_tli", Experiment::OodTli),
+        ("libero_ood_tli_tei", Experiment::OodTliTei),
+        ("libero_ood_blank_tli", Experiment::OodBlankTli),
+        ("libero_ood_switch", Experiment::OodSwitch),
+    ];
+
+    /// The preset called `name`, if any.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::NAMES
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, e)| *e)
+    }
+
+    /// Whether it reads latents.
+    pub fn needs_latents(self) -> bool {
+        !matches!(self, Experiment::Blank | Experiment::Mask)
+    }
+
+    /// The intervention for one task: `suite`/`index` (a base task for the reconstruction
+    /// presets) with prompt `prompt` (the libero-ood presets look it up in `ood`).
+    pub fn intervention(
+        self,
+        suite: &str,
+        index: usize,
+        prompt: &str,
+        ood: &OodPreset,
+        latents: &Path,
+    ) -> Result<crate::Intervention, SteerError> {
+        use crate::Intervention as I;
+        use crate::schedule::Alpha;
+        let file = |id: usize| {
+            latents
+                .join(format!("{id}.safetensors"))
+                .display()
+                .to_string()
+        };
+        Ok(match self {
+            Experiment::Blank => I::BlankPrompt,
+            Experiment::Mask => I::MaskPrompt,
+            Experiment::BlankLatent => {
+                let id = base_id(suite, index).ok_or_else(|| {
+                    SteerError::Config(format!(
+                        "blank_latent: {suite} task {index} is not one of the 40 base tasks"
+                    ))
+                })?;
+                I::Add {
+                    latent: file(id),
+                    layers: None,
+                    scale: 1.0,
+                    blank: true,
+                    slots: Default::default(),
+                }
+            }
+            ood_kind => {
+                let t = ood.find(prompt)?;
+                let (a, b) = (file(t.a), file(t.b));
+                let alpha = Alpha::PerCall { n: t.n };
+                let tli = |blank, tei| I::Tli {
+                    a: a.clone(),
+                    b: b.clone(),
+                    alpha: alpha.clone(),
+                    layers: None,
+                    blank,
+                    tei,
+                    slots: Default::default(),
+                };
+                match ood_kind {
+                    Experiment::OodTli => tli(false, false),
+                    Experiment::OodTliTei => tli(false, true),
+                    Experiment::OodBlankTli => tli(true, false),
+                    _ => I::Switch {
+                        a: a.clone(),
+                        b: b.clone(),
+                        at_call: t.n.div_ceil(2) + 1,
+                    },
+                }
+            }
+        })
+    }
+}

@@ -327,3 +327,65 @@ fn the_libero_ood_preset_matches_the_benchmark() {
             .contains("0..39")
     );
 }
+
+#[test]
+fn experiment_presets_resolve_per_task() {
+    use pi0_steer::preset::{Experiment, base_id};
+    let ood = OodPreset::libero_ood();
+    let dir = std::path::Path::new("/latents");
+    let file = |id: usize| format!("/latents/{id}.safetensors");
+    let prompt = "put the cream cheese in the basket";
+    let e = |name: &str| Experiment::parse(name).unwrap();
+    match e("libero_ood_tli")
+        .intervention("libero_goal_ood", 0, prompt, &ood, dir)
+        .unwrap()
+    {
+        Intervention::Tli {
+            a,
+            b,
+            alpha,
+            blank,
+            tei,
+            ..
+        } => {
+            assert_eq!((a, b), (file(13), file(17)));
+            assert_eq!(alpha, Alpha::PerCall { n: 24 });
+            assert!(!blank && !tei);
+        }
+        other => panic!("{other:?}"),
+    }
+    match e("libero_ood_switch")
+        .intervention("libero_goal_ood", 0, prompt, &ood, dir)
+        .unwrap()
+    {
+        // Half of the 26 calls of the N = 24 schedule.
+        Intervention::Switch { at_call, .. } => assert_eq!(at_call, 13),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(base_id("libero_goal", 1), Some(11));
+    assert_eq!(base_id("libero_spatial", 9), Some(39));
+    assert_eq!(base_id("libero_90", 0), None);
+    match e("blank_latent")
+        .intervention("libero_goal", 1, "put the bowl on the stove", &ood, dir)
+        .unwrap()
+    {
+        Intervention::Add { latent, blank, .. } => {
+            assert_eq!(latent, file(11));
+            assert!(blank);
+        }
+        other => panic!("{other:?}"),
+    }
+    // A prompt the libero-ood preset does not know, a task outside the 40: named errors.
+    let err = e("libero_ood_tli")
+        .intervention("libero_goal", 1, "put the bowl on the stove", &ood, dir)
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("put the bowl on the stove"),
+        "{err}"
+    );
+    let err = e("blank_latent")
+        .intervention("libero_90", 3, "x", &ood, dir)
+        .unwrap_err();
+    assert!(err.to_string().contains("libero_90 task 3"), "{err}");
+    assert!(Experiment::parse("tli").is_none());
+}
