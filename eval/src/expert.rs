@@ -38,7 +38,7 @@ pub struct ExpertConfig {
 impl Default for ExpertConfig {
     fn default() -> Self {
         ExpertConfig {
-            max_speed: 0.6,
+            max_speed: 1.0,
             hover: 0.10,
             carry_clearance: 0.08,
             grip_steps: 12,
@@ -119,6 +119,8 @@ struct Episode {
     integral: Vector3<f64>,
     /// Added to the target after a placement missed.
     correction: Vector3<f64>,
+    /// The grasp point when the descent began.
+    grasp_at: Option<Vector3<f64>>,
     /// Gripper minus object origin when the lift starts.
     grasp_offset: Option<Vector3<f64>>,
     /// Carrying height of the gripper, fixed when the lift starts.
@@ -257,6 +259,7 @@ impl Policy for ScriptedExpert {
                 hold: Vector3::zeros(),
                 carry_z: None,
                 grasp_offset: None,
+                grasp_at: None,
                 correction: Vector3::zeros(),
                 integral: Vector3::zeros(),
                 lift_start: None,
@@ -322,12 +325,16 @@ impl Episode {
                 let g = grasp + Vector3::z() * cfg.hover;
                 if (g - eef).norm() < 0.01 {
                     self.enter(Phase::Descend);
+                    self.grasp_at = Some(grasp);
                 }
                 self.hold = eef;
                 g
             }
             Phase::Descend => {
-                if (grasp - eef).norm() < 0.006 || t > 40 {
+                // Aim where the grasp point was when the descent began: a finger brushing the
+                // object must not drag the target along.
+                let grasp = self.grasp_at.unwrap_or(grasp);
+                if (grasp - eef).norm() < 0.006 || t > 30 {
                     self.enter(Phase::Close);
                 }
                 self.hold = eef;
@@ -374,7 +381,7 @@ impl Episode {
                     }
                     Phase::Carry => {
                         let g = Vector3::new(aim.x + offset.x, aim.y + offset.y, carry_z);
-                        if (g - eef).norm() < 0.01 || t > 80 {
+                        if (g - eef).norm() < 0.015 || t > 50 {
                             self.enter(Phase::Lower);
                         }
                         self.hold = eef;
