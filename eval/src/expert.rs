@@ -146,30 +146,55 @@ fn collision_geoms(m: &MjModel, root: usize) -> Vec<usize> {
         .collect()
 }
 
+/// The 8 world-frame corners of geom `g`'s local bounding box.
+fn geom_corners(d: &MjData<Box<MjModel>>, g: usize) -> impl Iterator<Item = Vector3<f64>> {
+    let b = d.model().geom_aabb()[g];
+    let r = Matrix3::from_row_slice(&d.geom_xmat()[g]);
+    let p = Vector3::from(d.geom_xpos()[g]);
+    (0..8).map(move |corner| {
+        let s = |i: usize| if corner >> i & 1 == 1 { 1.0 } else { -1.0 };
+        p + r * Vector3::new(b[0] + s(0) * b[3], b[1] + s(1) * b[4], b[2] + s(2) * b[5])
+    })
+}
+
+/// Axis-aligned box around points.
+fn bounds(points: impl Iterator<Item = Vector3<f64>>) -> (Vector3<f64>, Vector3<f64>) {
+    points.fold(
+        (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        ),
+        |(lo, hi), p| (lo.inf(&p), hi.sup(&p)),
+    )
+}
+
 /// World axis-aligned box around `geoms` (from MuJoCo's per-geom local boxes).
 fn world_box(d: &MjData<Box<MjModel>>, geoms: &[usize]) -> (Vector3<f64>, Vector3<f64>) {
-    let aabb = d.model().geom_aabb();
-    let (xpos, xmat) = (d.geom_xpos(), d.geom_xmat());
-    let mut lo = Vector3::repeat(f64::INFINITY);
-    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
-    for &g in geoms {
-        let b = aabb[g];
-        let r = Matrix3::from_row_slice(&xmat[g]);
-        let p = Vector3::from(xpos[g]);
-        for corner in 0..8 {
-            let s = |i: usize| if corner >> i & 1 == 1 { 1.0 } else { -1.0 };
-            let local = Vector3::new(b[0] + s(0) * b[3], b[1] + s(1) * b[4], b[2] + s(2) * b[5]);
-            let w = p + r * local;
-            lo = lo.inf(&w);
-            hi = hi.sup(&w);
-        }
-    }
-    (lo, hi)
+    bounds(geoms.iter().flat_map(|&g| geom_corners(d, g)))
 }
 
 /// Whether the expert can do `env`'s task (a pick-and-place goal); the error says why not.
 pub fn check_task(env: &LiberoEnv) -> Result<(), SimError> {
     placement(env).map(|_| ())
+}
+
+/// An object counts as tilted when its up axis is this far from vertical (cos 25°).
+const TILTED: f64 = 0.906;
+
+/// Box around `geoms` in the frame of `body` (e.g. a bowl's rim height and radius).
+fn body_box(
+    d: &MjData<Box<MjModel>>,
+    body: usize,
+    geoms: &[usize],
+) -> (Vector3<f64>, Vector3<f64>) {
+    let rb = Matrix3::from_row_slice(&d.xmat()[body]).transpose();
+    let pb = Vector3::from(d.xpos()[body]);
+    bounds(
+        geoms
+            .iter()
+            .flat_map(|&g| geom_corners(d, g))
+            .map(|w| rb * (w - pb)),
+    )
 }
 
 /// Whether a geom of `a` touches one of `b`.
@@ -309,7 +334,22 @@ impl Episode {
         let across = across.try_normalize(1e-9).unwrap_or_else(Vector3::y);
         // Width of the object along the fingers' closing direction.
         let width = size.x * across.x.abs() + size.y * across.y.abs();
-        let grasp = if width > cfg.max_grasp_width {
+        let object = self.placement.object;
+        let up = Matrix3::from_row_slice(&d.xmat()[object])
+            .column(2)
+            .into_owned();
+        let grasp = if width > cfg.max_grasp_width && up.z < TILTED {
+            // A bowl-like object lying tilted: its rim is highest on the side away from the
+            // lean; straddle the wall there.
+            let side = if up.dot(&across) > 0.0 { -1.0 } else { 1.0 };
+            let (blo, bhi) = body_box(d, object, &self.placement.object_geoms);
+            let origin = Vector3::from(d.xpos()[object]);
+            let rim_centre = origin + up * bhi.z;
+            let mut in_plane = across * side - up * (up.dot(&across) * side);
+            in_plane.normalize_mut();
+            let radius = (bhi.x - blo.x).max(bhi.y - blo.y) / 2.0;
+            rim_centre + in_plane * (radius - 0.015) - Vector3::z() * 0.02
+        } else if width > cfg.max_grasp_width {
             // A bowl-like object: straddle its wall on the side the right finger points to.
             let mut g = centre + across * (width / 2.0 - 0.015);
             g.z = hi.z - 0.025;
