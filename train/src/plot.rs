@@ -51,7 +51,6 @@ fn draw_panel(
     series: &[(&str, &Series, RGBColor)],
     log: bool,
     x_max: f64,
-    x_desc: &str,
 ) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Debug| format!("{e:?}");
     let ys = series.iter().flat_map(|(_, s, _)| s.iter().map(|p| p.1));
@@ -81,7 +80,7 @@ fn draw_panel(
             let mut chart = $chart;
             chart
                 .configure_mesh()
-                .x_desc(x_desc)
+                .x_desc("step")
                 .x_label_formatter(&|v| format!("{v:.0}"))
                 .y_label_formatter(&|v| format!("{v:.2e}"))
                 .draw()
@@ -238,7 +237,6 @@ pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
             &[("train", &loss, BLUE), ("held out", &val, RED)],
             true,
             x_max,
-            "step",
         )
         .map_err(fail)?;
         draw_panel(
@@ -247,7 +245,6 @@ pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
             &[("held out", &mse, RED)],
             true,
             x_max,
-            "step",
         )
         .map_err(fail)?;
         draw_panel(
@@ -256,7 +253,6 @@ pub fn plot_metrics(metrics: &Path, out: &Path) -> Result<(), TrainError> {
             &[("lr", &lr, GREEN)],
             false,
             x_max,
-            "step",
         )
         .map_err(fail)?;
         root.present().map_err(|x| fail(format!("{x:?}")))?;
