@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::bail;
-use pi0_data::writer::{DatasetSpec, write_v30};
+use anyhow::{Context, bail};
+use pi0_data::writer::write_v30;
 use pi0_eval::demos::{DemoConfig, generate};
 use pi0_eval::export::{exports_root, load_task, suite_index};
 use pi0_eval::{Protocol, Suite};
@@ -41,7 +41,8 @@ pub struct GenerateArgs {
     /// Worker threads.
     #[arg(long, default_value_t = 1)]
     workers: usize,
-    /// The dataset folder to create (must not exist).
+    /// The dataset folder to create (must not exist). Episodes are staged in `OUT.partial/`
+    /// as they succeed; running the same command again after an interruption resumes there.
     #[arg(long)]
     out: PathBuf,
 }
@@ -69,15 +70,14 @@ pub fn run(c: Command) -> anyhow::Result<i32> {
         workers: a.workers,
         jpeg_quality: (!a.png).then_some(95),
         protocol: Protocol::default(),
+        staging: PathBuf::from(format!("{}.partial", a.out.display())),
     };
     let start = Instant::now();
     let (episodes, report) = generate(&tasks, &cfg)?;
     let frames: usize = episodes.iter().map(|e| e.frames.len()).sum();
-    write_v30(
-        &a.out,
-        &DatasetSpec::libero(a.image_size as usize),
-        &episodes,
-    )?;
+    write_v30(&a.out, &cfg.spec(), &episodes)?;
+    std::fs::remove_dir_all(&cfg.staging)
+        .with_context(|| format!("removing {}", cfg.staging.display()))?;
     println!(
         "{}",
         json!({"out": a.out, "suite": suite.name(), "episodes": episodes.len(), "frames": frames,

@@ -1,6 +1,6 @@
 //! The `pi0` binary as a user runs it: exit codes, the closing parity line, error messages.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn pi0() -> Command {
@@ -347,27 +347,34 @@ fn steer_collect_and_decode_round_trip_the_prompt() {
 fn demos_from_the_scripted_expert_form_a_trainable_dataset() {
     let dir = std::env::temp_dir().join(format!("pi0-cli-demos-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let ds = dir.join("demos");
-    let (code, out, err) = run(pi0()
-        .args([
-            "demos",
-            "generate",
-            "--suite",
-            "libero_goal",
-            "--tasks",
-            "1",
-        ])
-        .args([
-            "--episodes",
-            "2",
-            "--image-size",
-            "32",
-            "--workers",
-            "2",
-            "--out",
-        ])
-        .arg(&ds));
+    let generate = |episodes: &str, out: &Path| {
+        run(pi0()
+            .args([
+                "demos",
+                "generate",
+                "--suite",
+                "libero_goal",
+                "--tasks",
+                "1",
+            ])
+            .args(["--episodes", episodes, "--image-size", "32", "--out"])
+            .arg(out))
+    };
+    let one = dir.join("one");
+    let (code, _, err) = generate("1", &one);
     assert_eq!(code, 0, "{err}");
+    // An interrupted run left start 0 staged: a rerun keeps it and rolls out start 1 only.
+    let ds = dir.join("demos");
+    let staging = dir.join("demos.partial");
+    std::fs::create_dir_all(&staging).unwrap();
+    std::fs::rename(&one, staging.join("libero_goal_001_000")).unwrap();
+    let (code, out, err) = generate("2", &ds);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("1 demos staged by an earlier run"), "{err}");
+    assert!(
+        !staging.exists(),
+        "the staging folder is removed at the end"
+    );
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["episodes"], 2);
     assert!(v["frames"].as_u64().unwrap() > 50, "{v}");

@@ -1,13 +1,18 @@
 //! Demonstrations from the scripted expert: roll it out from chosen starts, keep the successful
 //! episodes — both cameras as the policy sees them, the 8-d LIBERO state and the 7-d action at
 //! every control step — and hand them to `pi0-data`'s writer as a LeRobot v3.0 dataset in the
-//! `physical-intelligence/libero` layout.
+//! `physical-intelligence/libero` layout. Each kept episode is staged on disk as it finishes
+//! (a one-episode dataset in the staging folder), so an interrupted generation resumes: staged
+//! episodes are kept and their starts not rolled out again.
 
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 use image::RgbImage;
-use pi0_data::writer::{NewEpisode, NewFrame};
+use pi0_data::dataset::LeRobotDataset;
+use pi0_data::frames::{FeatureMapping, FrameStore};
+use pi0_data::writer::{DatasetSpec, NewEpisode, NewFrame, episodes_of, write_v30};
 
 use crate::camera::to_policy_view;
 use crate::env::{LiberoEnv, Reset};
@@ -30,6 +35,42 @@ pub struct DemoConfig {
     pub jpeg_quality: Option<u8>,
     /// The rollout protocol (warm-up no-ops, which are not recorded, and the step limit).
     pub protocol: Protocol,
+    /// Folder of staged episodes (created; reused by a resumed generation).
+    pub staging: PathBuf,
+}
+
+impl DemoConfig {
+    /// The dataset layout the episodes are written in.
+    pub fn spec(&self) -> DatasetSpec {
+        DatasetSpec::libero(self.image_side as usize)
+    }
+}
+
+/// Staged episode of start `i` of `task` (a one-episode dataset), and the marker of a failed
+/// start.
+fn staged(cfg: &DemoConfig, task: &TaskExport, i: usize) -> (PathBuf, PathBuf) {
+    let name = format!("{}_{:03}_{:03}", task.spec.suite, task.spec.task_index, i);
+    (
+        cfg.staging.join(&name),
+        cfg.staging.join(format!("{name}.failed")),
+    )
+}
+
+/// Reads a staged one-episode dataset back.
+fn load_staged(dir: &Path, spec: &DatasetSpec) -> Result<NewEpisode, SimError> {
+    let err = |e: pi0_data::error::DataError| {
+        SimError::Policy(format!("staged demo {}: {e}", dir.display()))
+    };
+    let ds = LeRobotDataset::open(dir).map_err(err)?;
+    let mapping = FeatureMapping {
+        cameras: spec.image_keys.iter().cloned().map(Some).collect(),
+        state: spec.state.0.clone(),
+        actions: spec.action.0.clone(),
+    };
+    let store = FrameStore::load(&ds, &mapping).map_err(err)?;
+    episodes_of(&ds, &store)
+        .pop()
+        .ok_or_else(|| SimError::Policy(format!("staged demo {}: no episode", dir.display())))
 }
 
 /// The starts tried for a task, in order: its init states, then the exporter's sampled resets.
@@ -115,7 +156,8 @@ pub fn record_episode(
 }
 
 /// Records `cfg.per_task` successful episodes of every task (trying its starts in order, on
-/// `cfg.workers` threads); returns the episodes, task by task in start order, and a summary.
+/// `cfg.workers` threads, staging each as it succeeds); returns the episodes, task by task in
+/// start order, and a summary.
 pub fn generate(
     tasks: &[Arc<TaskExport>],
     cfg: &DemoConfig,
@@ -124,11 +166,28 @@ pub fn generate(
     for task in tasks {
         crate::expert::check_task(&LiberoEnv::new(task.clone(), cfg.image_side)?)?;
     }
+    std::fs::create_dir_all(&cfg.staging).map_err(|e| SimError::io(&cfg.staging, e))?;
+    let spec = cfg.spec();
     let mut episodes = Vec::new();
     let mut report = Vec::new();
     for task in tasks {
         let starts = starts(task);
-        let kept: Mutex<Vec<(usize, NewEpisode)>> = Mutex::new(Vec::new());
+        // What an interrupted run already did.
+        let done: Vec<usize> = (0..starts.len())
+            .filter(|&i| staged(cfg, task, i).0.join("meta/info.json").exists())
+            .collect();
+        let skip: Vec<usize> = (0..starts.len())
+            .filter(|&i| done.contains(&i) || staged(cfg, task, i).1.exists())
+            .collect();
+        if !done.is_empty() {
+            tracing::info!(
+                "{} task {}: {} demos staged by an earlier run",
+                task.spec.suite,
+                task.spec.task_index,
+                done.len()
+            );
+        }
+        let kept: Mutex<Vec<usize>> = Mutex::new(done);
         let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
         let next = AtomicUsize::new(0);
         let fatal: Mutex<Option<SimError>> = Mutex::new(None);
@@ -152,24 +211,31 @@ pub fn generate(
                         }
                         let i = next.fetch_add(1, Ordering::SeqCst);
                         let Some(&reset) = starts.get(i) else { return };
-                        match record_episode(&mut env, &mut expert, reset, cfg) {
-                            Ok(Some(ep)) => {
-                                let mut k = kept.lock().unwrap();
-                                k.push((i, ep));
-                                tracing::info!("{label}: demo {} from {reset:?}", k.len());
-                            }
-                            Ok(None) => {
-                                tracing::warn!("{label}: no success from {reset:?}");
-                                failures
-                                    .lock()
-                                    .unwrap()
-                                    .push(format!("{reset:?}: step limit"));
-                            }
-                            Err(e) => {
-                                tracing::warn!("{label}: {reset:?}: {e}");
-                                failures.lock().unwrap().push(format!("{reset:?}: {e}"));
-                            }
+                        if skip.contains(&i) {
+                            continue;
                         }
+                        let (dir, failed) = staged(cfg, task, i);
+                        let reason = match record_episode(&mut env, &mut expert, reset, cfg) {
+                            Ok(Some(ep)) => {
+                                if let Err(e) = write_v30(&dir, &spec, &[ep]) {
+                                    *fatal.lock().unwrap() =
+                                        Some(SimError::Policy(format!("{}: {e}", dir.display())));
+                                    return;
+                                }
+                                let mut k = kept.lock().unwrap();
+                                k.push(i);
+                                tracing::info!("{label}: demo {} from {reset:?}", k.len());
+                                continue;
+                            }
+                            Ok(None) => "step limit".to_string(),
+                            Err(e) => e.to_string(),
+                        };
+                        tracing::warn!("{label}: {reset:?}: {reason}");
+                        let _ = std::fs::write(&failed, &reason);
+                        failures
+                            .lock()
+                            .unwrap()
+                            .push(format!("{reset:?}: {reason}"));
                     }
                 });
             }
@@ -178,7 +244,7 @@ pub fn generate(
             return Err(e);
         }
         let mut kept = kept.into_inner().unwrap();
-        kept.sort_by_key(|(i, _)| *i);
+        kept.sort();
         kept.truncate(cfg.per_task);
         let failures = failures.into_inner().unwrap();
         report.push(TaskDemos {
@@ -196,7 +262,9 @@ pub fn generate(
                 starts.len()
             )));
         }
-        episodes.extend(kept.into_iter().map(|(_, e)| e));
+        for i in kept {
+            episodes.push(load_staged(&staged(cfg, task, i).0, &spec)?);
+        }
     }
     Ok((episodes, report))
 }
