@@ -83,7 +83,7 @@ pub enum Steering {
     /// One intervention on every task.
     All(pi0_steer::Intervention),
     /// An experiment preset, resolved per task.
-    Experiment(String, Experiment),
+    Experiment(Experiment),
 }
 
 impl Steering {
@@ -109,7 +109,7 @@ impl Steering {
         if e.needs_latents() && a.latents.is_none() {
             bail!("--steer {name} needs --latents DIR (base-task latents <id>.safetensors)");
         }
-        Ok(Steering::Experiment(name, e))
+        Ok(Steering::Experiment(e))
     }
 }
 
@@ -147,7 +147,7 @@ pub fn evaluate(
     let jobs = plan_jobs(&tasks, a.trials, a.seed, a.videos);
     // Per-task interventions of an experiment preset, resolved (and their latents named) now.
     let per_task = match &steering {
-        Steering::Experiment(_, e) => {
+        Steering::Experiment(e) => {
             let ood = OodPreset::libero_ood();
             let latents = a.latents.clone().unwrap_or_default();
             let mut plan = Vec::new();
@@ -208,7 +208,7 @@ pub fn evaluate(
         &title,
         json!({"suite": suite.name(), "policy": a.policy, "checkpoint": a.checkpoint,
                "intervention": intervention,
-               "steer_preset": match &steering { Steering::Experiment(n, _) => Some(n.clone()), _ => None },
+               "steer_preset": match &steering { Steering::Experiment(e) => Some(e.name()), _ => None },
                "latents": a.latents, "prompt": a.prompt, "trials": a.trials, "seed": a.seed,
                "workers": a.workers, "wall_s_this_invocation": wall}),
     )?;

@@ -347,7 +347,7 @@ fn steer_collect_and_decode_round_trip_the_prompt() {
 fn demos_from_the_scripted_expert_form_a_trainable_dataset() {
     let dir = std::env::temp_dir().join(format!("pi0-cli-demos-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let generate = |episodes: &str, out: &Path| {
+    let generate = |tasks: &str, episodes: &str, out: &Path| {
         run(pi0()
             .args([
                 "demos",
@@ -355,20 +355,20 @@ fn demos_from_the_scripted_expert_form_a_trainable_dataset() {
                 "--suite",
                 "libero_goal",
                 "--tasks",
-                "1",
+                tasks,
             ])
             .args(["--episodes", episodes, "--image-size", "32", "--out"])
             .arg(out))
     };
     let one = dir.join("one");
-    let (code, _, err) = generate("1", &one);
+    let (code, _, err) = generate("1", "1", &one);
     assert_eq!(code, 0, "{err}");
     // An interrupted run left start 0 staged: a rerun keeps it and rolls out start 1 only.
     let ds = dir.join("demos");
     let staging = dir.join("demos.partial");
     std::fs::create_dir_all(&staging).unwrap();
     std::fs::rename(&one, staging.join("libero_goal_001_000")).unwrap();
-    let (code, out, err) = generate("2", &ds);
+    let (code, out, err) = generate("1", "2", &ds);
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("1 demos staged by an earlier run"), "{err}");
     assert!(
@@ -402,17 +402,7 @@ fn demos_from_the_scripted_expert_form_a_trainable_dataset() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("\"step\":1"), "{out}");
     // The drawer task is not pick-and-place: refused before anything is rolled out.
-    let (code, _, err) = run(pi0()
-        .args([
-            "demos",
-            "generate",
-            "--suite",
-            "libero_goal",
-            "--tasks",
-            "1,0",
-        ])
-        .args(["--episodes", "1", "--out"])
-        .arg(dir.join("refused")));
+    let (code, _, err) = generate("1,0", "1", &dir.join("refused"));
     assert_eq!(code, 2);
     assert!(err.contains("pick-and-place"), "{err}");
     assert!(!dir.join("refused").exists());

@@ -407,11 +407,6 @@ impl LiberoEnv {
         &self.data
     }
 
-    /// Whether one compiled goal node holds on the current data.
-    pub fn holds(&self, goal: &crate::goal::Goal) -> bool {
-        goal.holds(&DataView(&self.data))
-    }
-
     /// Current qpos.
     pub fn qpos(&self) -> &[f64] {
         self.data.qpos()

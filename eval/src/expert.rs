@@ -12,7 +12,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::env::{LiberoEnv, Observation};
 use crate::error::SimError;
-use crate::goal::Goal;
+use crate::goal::{Goal, joins};
 use crate::policy::{Action, EpisodeInfo, Policy};
 
 /// Tunables of the scripted expert (defaults: 300/300 on libero_goal's six pick-and-place
@@ -64,16 +64,11 @@ impl ScriptedExpert {
             episode: None,
         }
     }
-
-    /// The phase of the current episode (for logs and tests).
-    pub fn phase(&self) -> Option<Phase> {
-        self.episode.as_ref().map(|e| e.phase)
-    }
 }
 
 /// Where the expert is in its script.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Phase {
+enum Phase {
     /// Move above the grasp point, gripper open.
     Hover,
     /// Go down to the grasp point.
@@ -130,12 +125,8 @@ struct Episode {
 }
 
 /// The body at the top of `b`'s tree (the object a geom or site belongs to).
-fn root_body(m: &MjModel, mut b: usize) -> usize {
-    let parent = m.body_parentid();
-    while parent[b] > 0 {
-        b = parent[b] as usize;
-    }
-    b
+fn root_body(m: &MjModel, b: usize) -> usize {
+    m.body_rootid()[b] as usize
 }
 
 /// Collision geoms of the object whose tree holds body `root`.
@@ -199,10 +190,9 @@ fn body_box(
 
 /// Whether a geom of `a` touches one of `b`.
 fn touching(d: &MjData<Box<MjModel>>, a: &[usize], b: &[usize]) -> bool {
-    d.contact().iter().any(|c| {
-        let (g1, g2) = (c.geom[0] as usize, c.geom[1] as usize);
-        (a.contains(&g1) && b.contains(&g2)) || (a.contains(&g2) && b.contains(&g1))
-    })
+    d.contact()
+        .iter()
+        .any(|c| joins((c.geom[0] as usize, c.geom[1] as usize), a, b))
 }
 
 fn placement(env: &LiberoEnv) -> Result<Placement, SimError> {

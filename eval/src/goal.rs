@@ -160,6 +160,11 @@ pub trait GoalState {
     fn contacts(&self) -> Vec<(usize, usize)>;
 }
 
+/// Whether a contact between geoms `pair` joins a geom of `a` and one of `b` (either order).
+pub(crate) fn joins((g1, g2): (usize, usize), a: &[usize], b: &[usize]) -> bool {
+    (a.contains(&g1) && b.contains(&g2)) || (a.contains(&g2) && b.contains(&g1))
+}
+
 impl Goal {
     /// Evaluates the goal.
     pub fn holds(&self, s: &dyn GoalState) -> bool {
@@ -170,10 +175,10 @@ impl Goal {
             Goal::True { .. } => true,
             Goal::Contact {
                 geoms_a, geoms_b, ..
-            } => s.contacts().iter().any(|&(g1, g2)| {
-                (geoms_a.contains(&g1) && geoms_b.contains(&g2))
-                    || (geoms_a.contains(&g2) && geoms_b.contains(&g1))
-            }),
+            } => s
+                .contacts()
+                .into_iter()
+                .any(|pair| joins(pair, geoms_a, geoms_b)),
             Goal::BodyAbove {
                 lower_body,
                 upper_body,

@@ -34,10 +34,9 @@ pub struct Pi0Policy {
     model: Pi0,
     tokenizer: PromptTokenizer,
     transforms: Pi0Transforms,
-    steerer: Option<Steerer>,
-    /// Interventions per (suite, task index), switched in at each episode's reset.
-    per_task: std::collections::HashMap<(String, usize), Steerer>,
-    /// The task whose steerer is in `steerer` (per-task steering only).
+    /// Steerers by the (suite, task index) they serve; `None` serves every task.
+    steerers: std::collections::HashMap<Option<(String, usize)>, Steerer>,
+    /// The key of `steerers` for the current episode.
     active: Option<(String, usize)>,
     device: Device,
     prompt: String,
@@ -87,8 +86,7 @@ impl Pi0Policy {
                 norm,
                 delta_action_dims: delta,
             },
-            steerer: None,
-            per_task: Default::default(),
+            steerers: Default::default(),
             active: None,
             device: device.clone(),
             prompt: String::new(),
@@ -100,7 +98,7 @@ impl Pi0Policy {
     pub fn with_steering(mut self, intervention: Intervention) -> Result<Self, SimError> {
         let steerer = Steerer::new(&self.model, intervention, PromptTokenizer::PALIGEMMA_BOS)
             .map_err(|e| SimError::Policy(e.to_string()))?;
-        self.steerer = Some(steerer);
+        self.steerers = [(None, steerer)].into();
         self.label += "+steer";
         Ok(self)
     }
@@ -116,9 +114,9 @@ impl Pi0Policy {
             let steerer =
                 Steerer::new(&self.model, intervention, PromptTokenizer::PALIGEMMA_BOS)
                     .map_err(|e| SimError::Policy(format!("{} task {}: {e}", key.0, key.1)))?;
-            self.per_task.insert(key, steerer);
+            self.steerers.insert(Some(key), steerer);
         }
-        self.steerer = None;
+        self.steerers.remove(&None);
         self.label += "+steer";
         Ok(self)
     }
@@ -204,20 +202,13 @@ impl Policy for Pi0Policy {
     fn reset(&mut self, episode: &EpisodeInfo) -> Result<(), SimError> {
         self.prompt = episode.prompt.clone();
         self.rng = rand::rngs::StdRng::seed_from_u64(episode.seed);
-        if !self.per_task.is_empty() {
-            // Park the previous task's steerer and take this task's.
-            if let Some(k) = self.active.take()
-                && let Some(s) = self.steerer.take()
-            {
-                self.per_task.insert(k, s);
-            }
-            let key = (episode.suite.clone(), episode.task_index);
-            if let Some(s) = self.per_task.remove(&key) {
-                self.steerer = Some(s);
-                self.active = Some(key);
-            }
-        }
-        if let Some(s) = &mut self.steerer {
+        let key = Some((episode.suite.clone(), episode.task_index));
+        self.active = if self.steerers.contains_key(&key) {
+            key
+        } else {
+            None
+        };
+        if let Some(s) = self.steerers.get_mut(&self.active) {
             s.reset();
         }
         Ok(())
@@ -232,7 +223,7 @@ impl Policy for Pi0Policy {
             .map(|_| StandardNormal.sample(&mut self.rng))
             .collect();
         let noise = Tensor::<3>::from_data(TensorData::new(noise, [1, h, a]), &self.device);
-        let out = match &mut self.steerer {
+        let out = match self.steerers.get_mut(&self.active) {
             Some(s) => s.sample(&self.model, &input, noise, env.steps()),
             None => self.model.sample_actions(&input, noise, None),
         };

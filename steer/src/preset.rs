@@ -149,6 +149,15 @@ impl Experiment {
             .map(|(_, e)| *e)
     }
 
+    /// Its name in [`Self::NAMES`].
+    pub fn name(self) -> &'static str {
+        Self::NAMES
+            .iter()
+            .find(|(_, e)| *e == self)
+            .map(|(n, _)| *n)
+            .expect("every preset is named")
+    }
+
     /// Whether it reads latents.
     pub fn needs_latents(self) -> bool {
         !matches!(self, Experiment::Blank | Experiment::Mask)
@@ -196,7 +205,7 @@ impl Experiment {
                 let tli = |blank, tei| I::Tli {
                     a: a.clone(),
                     b: b.clone(),
-                    alpha: alpha.clone(),
+                    alpha,
                     layers: None,
                     blank,
                     tei,
@@ -209,7 +218,8 @@ impl Experiment {
                     _ => I::Switch {
                         a: a.clone(),
                         b: b.clone(),
-                        at_call: t.n.div_ceil(2) + 1,
+                        // Half of the schedule's N + 2 calls.
+                        at_call: (t.n + 2) / 2,
                     },
                 }
             }

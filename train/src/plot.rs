@@ -45,6 +45,19 @@ fn register_font() -> Result<(), TrainError> {
 
 type Series = Vec<(f64, f64)>;
 
+/// The series labels in a box at the upper right (every chart here).
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|x| format!("{x:?}"))
+}
+
 fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     title: &str,
@@ -93,13 +106,7 @@ fn draw_panel(
                     .label(*name)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()
-                .map_err(|x| e(&x))?;
+            draw_legend(&mut chart)?;
         }};
     }
     if log {
@@ -178,13 +185,7 @@ pub fn plot_rates(
                 .label(*name)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|x| e(&x))?;
+        draw_legend(&mut chart).map_err(fail)?;
         root.present().map_err(|x| e(&x))?;
     }
     save_png_atomic(&buf, w, h, out)
